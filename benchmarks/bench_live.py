@@ -286,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
           " read one service after another while the streams flow):")
     total_lost = 0
     for key, pub, sub in (("eeg/raw", "acquisition", "preprocessing"), ("tracker/raw", "acquisition", "preprocessing"),
-                          ("features", "preprocessing", "decoder"), ("decoder/position", "decoder", "controller")):
+                          ("features", "preprocessing", "decoder"), ("decoder/position", "decoder", "controller"),
+                          ("robot/command", "controller", "simulator"), ("robot/joint_state", "simulator", "controller")):
         sent, got = _stream(h, pub, key, "out"), _stream(h, sub, key, "in")
         total_lost += got.lost
         print(f"  {key:<18} sent {sent.messages:>8}  received {got.messages:>8}  lost {got.lost}  malformed {got.malformed}")
@@ -295,8 +296,6 @@ def main(argv: list[str] | None = None) -> int:
     missing = test["missing"] + sum(t["missing"] for t in trials)
     print(f"  end to end, the session's windows: {test['samples']} test samples decoded, "
           f"{missing} missing (calibration {[t['missing'] for t in trials]}, test {test['missing']})")
-    superseded = cmd.lost
-    print(f"  robot/command at the simulator is newest-only (a ring of one): {superseded} superseded of {cmd.messages}")
 
     cores = r["cpu_cores"]
     stack_cores = sum(cores.values())

@@ -16,6 +16,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,8 @@ from shared import keys, messages
 from shared.service import Service, service_main
 
 NAME = "acquisition"
+# Converted blocks a stream's reader may hold ahead of the sender (about 1.3 s of 20 ms blocks).
+_MAX_QUEUED_BLOCKS = 64
 _KINDS = {"eeg": messages.EegBlock, "emg": messages.EmgBlock, "tracker": messages.TrackerBlock}
 
 
@@ -90,33 +93,33 @@ def run(svc: Service, _args: Any) -> int:
 
     svc.subscribe(keys.session_events(site), messages.SessionEvent, on_event)
     failures: list[str] = []
-    done = threading.Event()
     speed = float(cfg["speed"])
     pace = 1.0 / (500.0 * speed) if speed > 0 else 0.0
+    # Readers (one thread per stream, blocking on its source) queue converted blocks; one sender
+    # publishes them in sample-index order, every stream's sample k at once, one index every 2 ms.
+    # One paced thread instead of one per stream: a wake-up per sample index, not per stream.
+    order = [k for k in ("eeg", "emg", "tracker") if k in sources]  # the real-time stream first
+    queues: dict[str, deque[tuple[int, np.ndarray]]] = {k: deque() for k in order}
+    finished: set[str] = set()
+    cond = threading.Condition()
 
-    def pump(kind: str) -> None:
-        src, pub, cls = sources[kind], data_pubs[kind], _KINDS[kind]
+    def read(kind: str) -> None:
+        src = sources[kind]
         conv = To500Hz(infos[kind])
-        anchor: float | None = None
         try:
             while not svc.stopping.is_set():
                 block = src.read(timeout=1.0)
                 if block is None:
                     break
-                for index, row in conv.rows(block):
-                    if pace:
-                        # Spread a block's samples over its span: one message every 2 ms, as the
-                        # real-time path expects, instead of a burst every block (which would queue
-                        # up at every hop downstream).
-                        now = time.monotonic()
-                        if anchor is None:
-                            anchor = now - index * pace
-                        due = anchor + index * pace
-                        if due > now:
-                            time.sleep(due - now)
-                    msg = messages.sample_block(cls, row[None, :], sample_index=index, acq_time_ns=time.time_ns(),
-                                                session_id=session["id"])
-                    pub.put(msg)
+                first, rows = conv.feed(block)
+                if rows.shape[0]:
+                    with cond:
+                        # Bounded: a source read faster than real time waits here for the sender
+                        # (and, through its blocking puts, for the slowest subscriber).
+                        while len(queues[kind]) >= _MAX_QUEUED_BLOCKS and not svc.stopping.is_set():
+                            cond.wait(0.5)
+                        queues[kind].append((first, rows))
+                        cond.notify_all()
                 svc.stats.set(f"{kind}_samples", conv.n_out)
                 if conv.gaps:
                     svc.stats.set(f"{kind}_source_gap_samples", conv.gaps)
@@ -126,22 +129,65 @@ def run(svc: Service, _args: Any) -> int:
             svc.stop()
         finally:
             src.close()
-            if all(not t.is_alive() or t is threading.current_thread() for t in threads):
-                done.set()
+            with cond:
+                finished.add(kind)
+                cond.notify_all()
 
-    threads = [threading.Thread(target=pump, args=(k,), name=f"acquire {k}", daemon=True) for k in sources]
+    cursor = {k: 0 for k in order}  # rows of the head block of each queue already sent
+
+    def heads() -> dict[str, int]:
+        """The next unsent sample index of every stream that has one queued (under ``cond``)."""
+        return {k: queues[k][0][0] + cursor[k] for k in order if queues[k]}
+
+    def send() -> None:
+        anchor: float | None = None
+        while True:
+            with cond:
+                while not (due_now := heads()):
+                    if len(finished) == len(order) or svc.stopping.is_set():
+                        return
+                    cond.wait(0.5)
+            index = min(due_now.values())
+            if pace:
+                # Spread a block's samples over its span: one index every 2 ms, as the real-time
+                # path expects, instead of a burst every block (which would queue up at every hop).
+                now = time.monotonic()
+                if anchor is None:
+                    anchor = now - index * pace
+                due = anchor + index * pace
+                if due > now:
+                    if svc.stopping.wait(due - now):
+                        return
+            for kind in order:
+                if due_now.get(kind) != index:
+                    continue
+                with cond:
+                    first, rows = queues[kind][0]
+                    row = rows[cursor[kind]]
+                    cursor[kind] += 1
+                    if cursor[kind] == rows.shape[0]:
+                        queues[kind].popleft()
+                        cursor[kind] = 0
+                        cond.notify_all()  # a reader may be waiting for room
+                msg = messages.sample_block(_KINDS[kind], row, sample_index=index, acq_time_ns=time.time_ns(),
+                                            session_id=session["id"])
+                data_pubs[kind].put(msg)
+
+    readers = [threading.Thread(target=read, args=(k,), name=f"acquire {k}", daemon=True) for k in order]
+    sender = threading.Thread(target=send, name="acquire send", daemon=True)
 
     def loop() -> None:
-        for t in threads:
+        for t in readers:
             t.start()
-        while not svc.stopping.is_set() and not done.is_set():
+        sender.start()
+        while sender.is_alive() and not svc.stopping.is_set():
             for k, pub in info_pubs.items():
                 pub.put(info_msgs[k])
-            svc.stopping.wait(1.0)
-            if not any(t.is_alive() for t in threads):
-                break
+            sender.join(1.0)
         svc.stop()
-        for t in threads:
+        with cond:
+            cond.notify_all()
+        for t in (*readers, sender):
             t.join(5.0)
 
     svc.run(loop)

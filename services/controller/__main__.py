@@ -24,6 +24,8 @@ from shared import keys, messages
 from shared.service import QueuePolicy, Service, service_main
 
 NAME = "controller"
+# While positions arrive, the watchdog thread looks every this many control periods (10 ms).
+_FLOWING_CHECK = 5
 
 
 def run(svc: Service, _args: Any) -> int:
@@ -94,17 +96,26 @@ def run(svc: Service, _args: Any) -> int:
                     controller.release_emergency_stop()
             svc.log.warning("emergency stop", extra={"latched": bool(detail["estop"])})
 
-    svc.subscribe(keys.robot_joint_state(site), messages.JointState, on_joint_state, policy=QueuePolicy.RING)
+    # Inline: the handler only keeps the newest state (a thread hop per state cost more than it).
+    svc.subscribe(keys.robot_joint_state(site), messages.JointState, on_joint_state, policy=QueuePolicy.INLINE)
     svc.subscribe(keys.decoder_position(site), messages.DecodedPosition, on_position, policy=QueuePolicy.INLINE)  # the real-time path: no thread hop
     svc.subscribe(keys.session_events(site), messages.SessionEvent, on_event)
     period = float(controller.config.period)
 
     def watchdog_loop() -> None:
         # Keep commanding while no positions come, so the watchdog's smooth stop reaches the arm.
-        while not svc.stopping.wait(period):
+        # While positions flow each one is commanded at once, so look only every few periods (a
+        # wake-up every 2 ms cost more CPU than the commands themselves); once they stop, command
+        # every period.  The arm meanwhile holds the last command for at most that long.
+        wait = period
+        while not svc.stopping.wait(wait):
             with lock:
-                if time.monotonic() - last_target["t"] >= period:
+                since = time.monotonic() - last_target["t"]
+                if since >= period:
                     command(None, None)
+                    wait = period
+                else:
+                    wait = max(period, _FLOWING_CHECK * period - since)
 
     return svc.run(watchdog_loop)
 

@@ -102,7 +102,7 @@ def run(svc: Service, _args: Any) -> int:
     svc.subscribe(keys.stream_info(site, "eeg"), messages.StreamInfo, on_info)
     svc.subscribe(keys.stream_info(site, "emg"), messages.StreamInfo, on_info)
     svc.subscribe(keys.model_announce(site), messages.ModelAnnouncement, on_announce)
-    svc.subscribe(keys.tracker_raw(site), messages.TrackerBlock, on_tracker)
+    svc.subscribe(keys.tracker_raw(site), messages.TrackerBlock, on_tracker, policy=QueuePolicy.INLINE)  # a short handler: no thread hop
     svc.subscribe(keys.eeg_raw(site), messages.EegBlock, on_signal("eeg"), policy=QueuePolicy.INLINE)  # the real-time path: no thread hop
     svc.subscribe(keys.emg_raw(site), messages.EmgBlock, on_signal("emg"), policy=QueuePolicy.INLINE)
     # A service (re)started mid-session asks for the model in use instead of waiting for the next one.

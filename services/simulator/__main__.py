@@ -41,13 +41,15 @@ def run(svc: Service, _args: Any) -> int:
             return
         latest["cmd"], latest["at"] = v, time.monotonic_ns()
 
-    svc.subscribe(keys.robot_command(site), messages.JointCommand, on_command, policy=QueuePolicy.RING)
+    # Inline: the handler only keeps the newest command, so it is newest-only without a thread hop.
+    svc.subscribe(keys.robot_command(site), messages.JointCommand, on_command, policy=QueuePolicy.INLINE)
     if bool(cfg["realtime"]) and bool(cfg["realtime_priority"]):
         request_realtime_priority()
 
     def loop() -> None:
-        # A 0.1 ms spin before each deadline (the pacer's default 0.3 ms costs 15 % of a core at 500 Hz).
-        pacer = RealTimePacer(period, spin=0.0001) if bool(cfg["realtime"]) else None
+        # No spin before each deadline: sleeping alone starts a step 0.05-0.1 ms late, which the
+        # absolute deadlines keep from accumulating, while even a 0.1 ms spin cost 5 % of a core.
+        pacer = RealTimePacer(period, spin=0.0) if bool(cfg["realtime"]) else None
         k = 0
         stopped_for_timeout = False
         while not svc.stopping.is_set():

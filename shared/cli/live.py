@@ -423,7 +423,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
     print(f"latency, EEG sample leaving acquisition -> joint command at the simulator: "
           f"p50 {summary['latency_ms']['p50']:.2f} ms, p99 {summary['latency_ms']['p99']:.2f} ms")
     for stream, s in summary["streams"].items():
-        tail = f"lost {s['lost']}" if "lost" in s else f"superseded {s['superseded']} (newest-only consumer)"
+        tail = f"lost {s['lost']}"
         print(f"  {stream:<22} sent {s['sent']:>7}  received {s['received']:>7}  {tail}")
     rec = summary.get("recording")
     if rec and rec.get("indexed"):
@@ -468,13 +468,14 @@ def _up_summary(report: dict) -> dict:
         "robot/joint_state": ("simulator", "controller"),
     }
     streams = {}
-    ring = ("robot/command", "robot/joint_state")  # newest-only consumers: older messages are superseded
     for stream, (pub, sub) in pairs.items():
         sent = services.get(pub, {}).get("streams", {}).get(f"{stream} (out)", {})
         got = services.get(sub, {}).get("streams", {}).get(f"{stream} (in)", {})
         if sent or got:
             entry = {"sent": sent.get("messages", 0), "received": got.get("messages", 0)}
-            entry["superseded" if stream in ring else "lost"] = got.get("lost", 0)
+            # Every stream of the chain is reliable + block and every consumer sees every message (the
+            # robot's consumers keep the newest inline), so a gap is a loss.
+            entry["lost"] = got.get("lost", 0)
             streams[stream] = entry
     cmd = services.get("simulator", {}).get("streams", {}).get("robot/command (in)", {})
     return {

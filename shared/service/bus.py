@@ -13,8 +13,12 @@ Every subscriber states what happens when its consumer falls behind (:class:`Que
   sample.
 * ``RING``: newest only; when full, the oldest sample is dropped and shows up as a counted gap.  For
   consumers that want the latest value, such as the controller's target.
-* ``INLINE``: the handler runs on Zenoh's own thread: no thread hop, the lowest latency, but a slow
-  handler stalls every delivery of that session.  For short handlers only.
+* ``INLINE``: the handler runs on the Zenoh thread that read the sample off the network (a
+  ``zenoh.handlers.Callback`` with ``indirect=False``; zenoh-python's own default would hand every
+  sample to a Python thread of its own: one more wake-up per message): no thread hop, the lowest
+  latency and CPU, but a slow handler stalls every delivery of that session, and a handler must not
+  wait for a reply from the bus (a query), which that very thread would have to read.  For short
+  handlers, and for the real-time path whose handler ends in a blocking put.
 """
 
 from __future__ import annotations
@@ -336,7 +340,11 @@ class Subscription:
         self._bad_logs = 0
         try:
             if self.policy is QueuePolicy.INLINE:
-                self._sub = session.declare_subscriber(key, self._on_inline)
+                # indirect=False: zenoh-python otherwise hands every sample to a Python thread of
+                # its own (one thread wake-up per message); here the handler runs on the network
+                # thread that read the sample.
+                self._sub = session.declare_subscriber(
+                    key, zenoh.handlers.Callback(self._on_inline, indirect=False))
                 self._handler = None
             else:
                 channel = (zenoh.handlers.FifoChannel(capacity) if self.policy is QueuePolicy.FIFO

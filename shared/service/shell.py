@@ -171,6 +171,10 @@ class Service:
         # switch interval, 5 ms by default: longer than the whole 2 ms sample period.  0.5 ms keeps a
         # hop's wake-up short at a small cost in throughput ([service] gil_switch_interval_s).
         sys.setswitchinterval(float(self.config.section("service")["gil_switch_interval_s"]))
+        runtime = str(self.config.section("service")["zenoh_runtime"])
+        if runtime and "ZENOH_RUNTIME" not in os.environ:
+            # Read by Zenoh when it first builds its runtime in this process (the first session).
+            os.environ["ZENOH_RUNTIME"] = runtime
         if self._handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous_handlers[sig] = signal.signal(sig, self._on_signal)
