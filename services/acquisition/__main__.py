@@ -80,7 +80,13 @@ def run(svc: Service, _args: Any) -> int:
         print(f"acquisition: error: {exc}", file=sys.stderr)
         return 2
     session = {"id": ""}
-    data_pubs = {k: svc.publisher(keys.key(site, f"{k}/raw"), _KINDS[k]) for k in sources}
+    # The tracker is not on the real-time path: each block the source delivers (20 ms) goes out as
+    # one message, at its first sample's index and ahead of the EEG sample of that index, so the
+    # positions are at hand downstream before the signal samples they label.  Not express: Zenoh
+    # sends it in one batch with the EEG sample published right after it (one network read, one
+    # wake-up for both at each subscriber).  Alone it still leaves at once: Zenoh batches only
+    # what is queued together.
+    data_pubs = {k: svc.publisher(keys.key(site, f"{k}/raw"), _KINDS[k], express=k != "tracker") for k in sources}
     info_pubs = {k: svc.publisher(keys.stream_info(site, k), messages.StreamInfo) for k in sources}
     info_msgs = {k: messages.stream_info(_KINDS[k], list(i.channels), sample_rate_hz=500.0, source=i.source,
                                          device=i.name) for k, i in infos.items()}
@@ -96,9 +102,10 @@ def run(svc: Service, _args: Any) -> int:
     speed = float(cfg["speed"])
     pace = 1.0 / (500.0 * speed) if speed > 0 else 0.0
     # Readers (one thread per stream, blocking on its source) queue converted blocks; one sender
-    # publishes them in sample-index order, every stream's sample k at once, one index every 2 ms.
-    # One paced thread instead of one per stream: a wake-up per sample index, not per stream.
-    order = [k for k in ("eeg", "emg", "tracker") if k in sources]  # the real-time stream first
+    # publishes them in sample-index order, every stream's sample k at once, one index every 2 ms
+    # (the tracker a block at a time, see above).  One paced thread instead of one per stream: a
+    # wake-up per sample index, not per stream.
+    order = [k for k in ("tracker", "emg", "eeg") if k in sources]  # the batched tracker ahead of the express ones
     queues: dict[str, deque[tuple[int, np.ndarray]]] = {k: deque() for k in order}
     finished: set[str] = set()
     cond = threading.Condition()
@@ -163,14 +170,14 @@ def run(svc: Service, _args: Any) -> int:
                     continue
                 with cond:
                     first, rows = queues[kind][0]
-                    row = rows[cursor[kind]]
-                    cursor[kind] += 1
-                    if cursor[kind] == rows.shape[0]:
+                    start = cursor[kind]
+                    cursor[kind] = stop = rows.shape[0] if kind == "tracker" else start + 1
+                    if stop == rows.shape[0]:
                         queues[kind].popleft()
                         cursor[kind] = 0
                         cond.notify_all()  # a reader may be waiting for room
-                msg = messages.sample_block(_KINDS[kind], row, sample_index=index, acq_time_ns=time.time_ns(),
-                                            session_id=session["id"])
+                msg = messages.sample_block(_KINDS[kind], rows[start:stop], sample_index=index,
+                                            acq_time_ns=time.time_ns(), session_id=session["id"])
                 data_pubs[kind].put(msg)
 
     readers = [threading.Thread(target=read, args=(k,), name=f"acquire {k}", daemon=True) for k in order]

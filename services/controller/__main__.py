@@ -41,7 +41,8 @@ def run(svc: Service, _args: Any) -> int:
     lock = threading.Lock()
     joint: dict[str, Any] = {"q": None, "qdot": None}
     last_target = {"t": 0.0, "index": 0, "session": ""}
-    target_pub = svc.publisher(keys.robot_target(site), messages.RobotTarget)
+    # Not express: the target rides in one batch with the command published right after it.
+    target_pub = svc.publisher(keys.robot_target(site), messages.RobotTarget, express=False)
     command_pub = svc.publisher(keys.robot_command(site), messages.JointCommand)
 
     def command(target: np.ndarray | None, header: Any | None) -> None:

@@ -32,7 +32,8 @@ def run(svc: Service, _args: Any) -> int:
     timeout_ns = int(float(cfg["command_timeout_s"]) * 1e9)
     latest: dict[str, Any] = {"cmd": np.zeros(sim.nu), "at": 0}
     state_pub = svc.publisher(keys.robot_joint_state(site), messages.JointState)
-    ee_pub = svc.publisher(keys.robot_ee_state(site), messages.EndEffectorState)
+    # Not express, and published first: it rides in one batch with the joint state (express) after it.
+    ee_pub = svc.publisher(keys.robot_ee_state(site), messages.EndEffectorState, express=False)
 
     def on_command(msg: Any) -> None:
         v = np.fromiter(msg.velocity_rad_s, dtype=np.float64)
@@ -67,15 +68,15 @@ def run(svc: Service, _args: Any) -> int:
                 stopped_for_timeout = False
             state = sim.step(cmd)
             now = time.time_ns()
+            ee = messages.EndEffectorState(x_m=float(state.end_effector[0]), y_m=float(state.end_effector[1]),
+                                           z_m=float(state.end_effector[2]), qw=1.0, sim_time_ns=int(state.time * 1e9))
+            ee.header.sample_index, ee.header.acq_time_ns = k, now
+            ee_pub.put(ee)
             js = messages.JointState(sim_time_ns=int(state.time * 1e9))
             js.position_rad.extend(state.q.tolist())
             js.velocity_rad_s.extend(state.qdot.tolist())
             js.header.sample_index, js.header.acq_time_ns = k, now
             state_pub.put(js)
-            ee = messages.EndEffectorState(x_m=float(state.end_effector[0]), y_m=float(state.end_effector[1]),
-                                           z_m=float(state.end_effector[2]), qw=1.0, sim_time_ns=int(state.time * 1e9))
-            ee.header.sample_index, ee.header.acq_time_ns = k, now
-            ee_pub.put(ee)
             k += 1
 
     return svc.run(loop)

@@ -95,7 +95,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
     from shared.live.session import IndexedCollector, fit_from_trials, score_test, trial_from
     from shared.model_file import ModelFileError, load_model, save_model
     from shared.pipeline import PipelineConfig
-    from shared.service import message_encoding, wait_for_services
+    from shared.service import QueuePolicy, message_encoding, wait_for_services
 
     site = svc.site
     experiment = opts.experiment
@@ -150,14 +150,16 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
     announce = svc.publisher(keys.model_announce(site), messages.ModelAnnouncement)
     for stream in ("eeg", "emg", "tracker"):
         svc.subscribe(keys.stream_info(site, stream), messages.StreamInfo, on_info)
-    # Only the streams this session uses: every subscription costs CPU on a 2-core machine.
+    # Only the streams this session uses, and the raw signal only until the model is fitted: every
+    # subscription costs CPU on a 2-core machine.  The handlers are short: inline, no thread hop.
+    inline = QueuePolicy.INLINE
     if signal_kind == "eeg":
-        svc.subscribe(keys.eeg_raw(site), messages.EegBlock, on_block("eeg"))
+        signal_sub = svc.subscribe(keys.eeg_raw(site), messages.EegBlock, on_block("eeg"), policy=inline)
     else:
-        svc.subscribe(keys.emg_raw(site), messages.EmgBlock, on_block("emg"))
+        signal_sub = svc.subscribe(keys.emg_raw(site), messages.EmgBlock, on_block("emg"), policy=inline)
     if ground_truth:
-        svc.subscribe(keys.tracker_raw(site), messages.TrackerBlock, on_block("tracker"))
-    svc.subscribe(keys.decoder_position(site), messages.DecodedPosition, on_decoded)
+        svc.subscribe(keys.tracker_raw(site), messages.TrackerBlock, on_block("tracker"), policy=inline)
+    svc.subscribe(keys.decoder_position(site), messages.DecodedPosition, on_decoded, policy=inline)
     svc.ready()
 
     _progress(f"waiting for services: {', '.join(wait_for)}")
@@ -178,15 +180,18 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
     def event(kind: int, **fields: Any) -> None:
         msg = messages.SessionEvent(kind=kind, subject=opts.subject, experiment=experiment, **fields)
         msg.header.session_id = session_id
-        latest = collectors[signal_kind].latest_index
-        msg.header.sample_index = max(latest, 0)
+        msg.header.sample_index = max(latest_index(), 0)
         msg.header.acq_time_ns = time.time_ns()
         events.put(msg)
+
+    def latest_index() -> int:
+        """The newest acquisition index any collected stream has delivered (-1 before any)."""
+        return max([c.latest_index for c in (*collectors.values(), decoded)], default=-1)
 
     def collect(streams: list[IndexedCollector], seconds: float, label: str) -> int:
         # Streams run a few samples apart (resampler vs. tracker interpolation): start 50 ms after the
         # newest index any of them has delivered, so no row of the window can arrive before it is armed.
-        start = max(c.latest_index for c in [collectors[signal_kind], *streams]) + 25
+        start = max(latest_index(), *(c.latest_index for c in streams)) + 25
         n = int(round(seconds * rate))
         for c in streams:
             c.arm(start, start + n)
@@ -233,6 +238,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
             report["calibration"] = {"trials": [{"first_index": t.first_index, "samples": int(t.signals.shape[0]),
                                                  "missing": t.missing} for t in trials],
                                      "fit_seconds": round(model.provenance["fit_seconds"], 3)}
+        signal_sub.close()  # the test phase needs decoded and tracker positions only
         if opts.out_model:
             save_model(model, opts.out_model)
         trained_on = str(model.provenance.get("session", session_id)) if opts.model else session_id

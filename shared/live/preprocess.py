@@ -8,7 +8,7 @@ does not restart eq. (2) from one sample.  It does no I/O; the service feeds it 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections import OrderedDict
 
 import numpy as np
 
@@ -23,10 +23,9 @@ class StreamMismatch(ValueError):
     """A stream whose channels do not provide what the model needs."""
 
 
-@dataclass
-class _Tracker:
-    index: int = -1
-    y: np.ndarray | None = None
+# Scaled tracker positions kept by sample index, for signal samples still to come (tracker blocks
+# arrive ahead of the signal samples they label; 1 s at 500 Hz is ample).
+_POSITIONS_KEPT = 512
 
 
 class LivePreprocessor:
@@ -39,7 +38,7 @@ class LivePreprocessor:
         self.labels: list[str] | None = None
         self._index: np.ndarray | None = None
         self._position_lp: ButterworthLowPass | None = None
-        self._tracker = _Tracker()
+        self._positions: OrderedDict[int, np.ndarray] = OrderedDict()
 
     @property
     def inputs(self) -> str | None:
@@ -74,6 +73,7 @@ class LivePreprocessor:
         self.model, self.version, self.extractor, self._index = model, version, new, index
         spec = model.config.position_filter
         self._position_lp = ButterworthLowPass(3, spec.order, spec.cutoff_hz, spec.rate_hz)
+        self._positions.clear()  # scaled with the old model's ranges
 
     def ready(self) -> bool:
         return self.extractor is not None and self._index is not None
@@ -89,9 +89,11 @@ class LivePreprocessor:
         if self.model is None or self._position_lp is None:
             return
         z = self._position_lp.step(np.asarray(xyz, dtype=np.float64))
-        self._tracker = _Tracker(sample_index, self.model.scaler.transform(z))
+        positions = self._positions
+        positions[sample_index] = self.model.scaler.transform(z)
+        if len(positions) > _POSITIONS_KEPT:
+            positions.popitem(last=False)
 
     def scaled_position(self, sample_index: int) -> np.ndarray | None:
-        """y_k for ``sample_index`` if the tracker sample of that index is the latest one seen."""
-        t = self._tracker
-        return t.y if t.index == sample_index else None
+        """y_k for ``sample_index`` if its tracker sample has arrived (and is among the last 512)."""
+        return self._positions.get(sample_index)
