@@ -112,7 +112,7 @@ def run(svc: Service, _args: Any) -> int:
         while not svc.stopping.wait(wait):
             with lock:
                 since = time.monotonic() - last_target["t"]
-                if since >= period:
+                if since >= 2 * period:  # a position overdue by a whole period: positions stopped
                     command(None, None)
                     wait = period
                 else:
