@@ -173,6 +173,11 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
             missing = [s for s in needed if s not in infos]
             raise UserError(f"no stream description for {', '.join(missing)} from acquisition within {opts.timeout:g} s "
                             f"(does the source have {signal_kind} and a tracker?)")
+    # A window starts just past the newest sample seen: wait for one of each stream first, or a
+    # window could start before samples published before this session subscribed (never to come).
+    for stream in needed:
+        if not collectors[stream].wait_for_index(0, opts.timeout):
+            raise UserError(f"no {stream} sample from acquisition within {opts.timeout:g} s")
     session_id = uuid.uuid4().hex[:12]
     report: dict[str, Any] = {"session_id": session_id, "subject": opts.subject, "experiment": experiment,
                               "inputs": signal_kind}
