@@ -3,11 +3,14 @@
 Every decoded position is mapped into the robot's workspace (:class:`shared.robot.workspace.WorkspaceMap`)
 and turned at once into a joint velocity command by eq. (25) (:class:`shared.robot.controller.ArmController`)
 with the newest joint state, so the command leaves within one hop of the decoded sample and carries
-its acquisition stamps (latency is measured from the EEG sample to the simulator).  A 500 Hz timer
-keeps commanding when positions stop: the controller's watchdog then brings the arm to a smooth stop
-after ``watchdog_timeout`` (50 ms).  A :class:`SessionEvent` marker with ``detail_json``
+its acquisition stamps (latency is measured from the EEG sample to the simulator).  A timer (every
+10 ms while positions flow, every 2 ms once they stop) keeps commanding when positions stop: the
+controller's watchdog then brings the arm to a smooth stop after ``watchdog_timeout`` (50 ms).  A :class:`SessionEvent` marker with ``detail_json``
 ``{"estop": true}`` on ``session/events`` latches the emergency stop (``{"estop": false}`` releases it).
-Joint states are taken newest-only (a ring of one): an old state is worth nothing to a controller.
+A position older than ``max_position_age_s`` (from its acquisition stamp) is dropped and counted, not
+commanded: after a network cut the positions queued meanwhile arrive in a burst, seconds old.
+Joint states are kept newest-only (the inline handler keeps the last): an old state is worth nothing
+to a controller.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ def run(svc: Service, _args: Any) -> int:
                                                 watchdog_timeout=float(cfg["watchdog_timeout_s"]),
                                                 feedforward=bool(cfg["feedforward"])))
     workspace = WorkspaceMap.from_arm_lengths(human_arm_length=float(cfg["human_arm_length_m"]))
+    max_age_ns = int(float(cfg["max_position_age_s"]) * 1e9)
+    stale = {"n": 0}
     lock = threading.Lock()
     joint: dict[str, Any] = {"q": None, "qdot": None}
     last_target = {"t": 0.0, "index": 0, "session": ""}
@@ -65,6 +70,16 @@ def run(svc: Service, _args: Any) -> int:
         command_pub.put(msg)
 
     def on_position(msg: Any) -> None:
+        if max_age_ns and msg.header.acq_time_ns:
+            age_ns = time.time_ns() - msg.header.acq_time_ns
+            if age_ns > max_age_ns:
+                svc.stats.count("stale_positions")
+                stale["n"] += 1
+                if stale["n"] <= 10 or stale["n"] % 1000 == 0:
+                    svc.log.warning("stale position dropped", extra={"age_s": round(age_ns / 1e9, 3),
+                                                                     "sample_index": msg.header.sample_index,
+                                                                     "stale_total": stale["n"]})
+                return
         z = np.array([msg.x_m, msg.y_m, msg.z_m])
         if not np.all(np.isfinite(z)):
             svc.stats.count("non_finite_positions")

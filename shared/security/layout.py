@@ -37,7 +37,7 @@ __all__ = [
 #: Roles of the three hosts of deploy/README.md, by host name ("amp" is accepted for "amplifier").
 DEFAULT_HOST_ROLES: Mapping[str, tuple[str, ...]] = {
     "amplifier": ("acquisition",),
-    "compute": ("preprocessing", "decoder", "session", "recorder", "catalog", "liveview", "operator"),
+    "compute": ("preprocessing", "decoder", "session", "recorder", "catalog", "trainer", "liveview", "operator"),
     "robot": ("controller", "simulator"),
 }
 _ALIASES = {"amp": "amplifier"}

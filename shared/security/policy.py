@@ -111,13 +111,24 @@ ROLES: Mapping[str, Access] = {
                       watch=("@svc/*/alive",), query=("@svc/*/health",)),
     # Everything of the site goes into the session file; finished files go to the catalog owner.
     "recorder": Access(subscribe=("**",), query=("@svc/catalog/index",), watch=("@svc/catalog/alive",)),
-    "catalog": Access(serve=("@svc/catalog/sql", "@svc/catalog/index")),
+    # The catalog owner also keeps the model registry (storage/registry_owner.py): it serves the
+    # registry and the current model, announces promotions, tells job changes and offers jobs to the
+    # trainers it sees alive.
+    "catalog": Access(serve=("@svc/catalog/sql", "@svc/catalog/index", "@svc/catalog/registry", "model/current"),
+                      publish=("model/announce", "@svc/catalog/jobs/*"),
+                      subscribe=("session/events", "model/announce"),
+                      query=("@svc/*/job",), watch=("@svc/*/alive",)),
+    # A retraining worker (services/trainer): offered jobs on its own queryable, the registry through
+    # the owner, job changes; it reads the session files from the lake folder, not the bus.  In a
+    # locked-down deployment it runs under its role's name, ``trainer``.
+    "trainer": Access(serve=("@svc/trainer/job",), query=("@svc/catalog/registry", "@svc/catalog/sql"),
+                      subscribe=("@svc/catalog/jobs/*",)),
     # A display served unauthenticated over WebSocket: no raw EEG (deploy/SECURITY.md says how to add it).
     "liveview": Access(subscribe=("tracker/raw", "features", "decoder/position", "robot/joint_state",
                                   "robot/ee_state", "robot/target") + _INFOS),
     # A person's tools: lake sql/index through the owner, health and liveliness.
-    "operator": Access(query=("@svc/*/health", "@svc/catalog/sql", "@svc/catalog/index"),
-                       watch=("@svc/*/alive",)),
+    "operator": Access(query=("@svc/*/health", "@svc/catalog/sql", "@svc/catalog/index", "@svc/catalog/registry"),
+                       subscribe=("@svc/catalog/jobs/*",), watch=("@svc/*/alive",)),
 }
 
 #: Roles that receive raw EEG.

@@ -229,6 +229,11 @@ def test_cables_pulled_and_put_back(lab, tmp_path):
     stalled = sum(0.05 for t, w in states if t > rest_at and w["n"] == 0)
     stale_ms = max((w["max_lat_ms"] for _, w in windows(wr, "robot/command", restored2, again + 1.0) if w["n"]), default=0.0)
 
+    # Positions queued during the cut arrive in a burst once it is back: the controller drops those
+    # older than [controller] max_position_age_s (0.25 s) instead of steering by them (they were up
+    # to 3.2 s old before it did); the rest is the hop to the witness on a loaded machine.
+    assert stale_ms < 500.0, f"commands after the cut built on positions {stale_ms:.0f} ms old"
+
     code, result = session_result(sess)
     assert code == 0 and result is not None, sess.tail()
     calib = result["calibration"]["trials"]

@@ -183,7 +183,8 @@ def test_role_table_agrees_with_the_key_table():
     streams = {row.stream for row in keys.STREAMS}
     for role, access in ROLES.items():
         for stream in access.publish:
-            assert stream in streams, (role, stream)
+            # A service's own keys (@svc/<service>/...) are documented with it, not in the stream table.
+            assert stream in streams or stream.startswith(f"@svc/{role}/"), (role, stream)
 
 
 def test_env_dials_only_from_the_hub():
