@@ -172,7 +172,9 @@ class Service:
         # hop's wake-up short at a small cost in throughput ([service] gil_switch_interval_s).
         sys.setswitchinterval(float(self.config.section("service")["gil_switch_interval_s"]))
         runtime = str(self.config.section("service")["zenoh_runtime"])
-        if runtime and "ZENOH_RUNTIME" not in os.environ:
+        # Not for a router: its reading threads forward every link's traffic, and one blocked on a
+        # congested link (reliable + block) must not stop it reading the others.
+        if runtime and "ZENOH_RUNTIME" not in os.environ and self.settings.mode != "router":
             # Read by Zenoh when it first builds its runtime in this process (the first session).
             os.environ["ZENOH_RUNTIME"] = runtime
         if self._handle_signals and threading.current_thread() is threading.main_thread():
