@@ -5,9 +5,10 @@ under 10 % of a core at 1x; indexing 1,000 sessions takes under a minute; the dr
 10,000 sessions answers in under 200 ms.  Every figure is printed beside a baseline run in the same
 command (the machines here are noisy):
 
-A. **In process** (no bus): a full session's streams (EEG 32 ch, EMG 5, tracker 3, features,
-   decoded position, robot target, joint command, joint state, end-effector state: nine streams at
-   500 Hz, 4,500 messages per second of session) pre-encoded, fed to :class:`Recorder.on_sample`;
+A. **In process** (no bus): a full session's streams (EEG 32 ch, EMG 5, features, decoded
+   position, robot target, joint command, joint state, end-effector state: eight streams of one
+   sample per message at 500 Hz, and the tracker (3) in 20 ms blocks of 10 samples, as acquisition
+   sends it: 4,050 messages per second of session) pre-encoded, fed to :class:`Recorder.on_sample`;
    baselines: ``messages.decode`` alone, and the bare ``mcap`` writer alone, on the same payloads.
    Gives the throughput as a multiple of real time, and the file's bytes per hour of session.
 B. **Live** (real Zenoh, the real CLI): the recorder process records those streams published at 1x
@@ -45,6 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from shared import keys, messages  # noqa: E402
+from shared.service.config import load_config  # noqa: E402
 from storage.catalog import Catalog  # noqa: E402
 from storage.lake import Lake  # noqa: E402
 from storage.mcap_reader import read_summary, verify_file  # noqa: E402
@@ -56,6 +58,8 @@ RATE = 500.0
 STREAMS = ("eeg/raw", "emg/raw", "tracker/raw", "features", "decoder/position", "robot/target",
            "robot/command", "robot/joint_state", "robot/ee_state")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+_ZENOH_RUNTIME = str(load_config().section("service")["zenoh_runtime"])
+TRACKER_BLOCK = 10  # tracker samples per message (acquisition sends 20 ms source blocks)
 
 
 def session_payloads(seconds: float, site: str, session_id: str, t0: int) -> list[tuple[str, bytes]]:
@@ -72,7 +76,9 @@ def session_payloads(seconds: float, site: str, session_id: str, t0: int) -> lis
         msgs = {
             "eeg/raw": messages.sample_block(messages.EegBlock, eeg[i], sample_index=i, acq_time_ns=t, session_id=session_id),
             "emg/raw": messages.sample_block(messages.EmgBlock, rng.standard_normal(5) * 30, sample_index=i, acq_time_ns=t),
-            "tracker/raw": messages.sample_block(messages.TrackerBlock, [0.3 + 0.1 * v, 0.02 * v, 0.1], sample_index=i, acq_time_ns=t),
+            # As acquisition sends it: one 20 ms block of 10 samples every 10th index.
+            "tracker/raw": (messages.sample_block(messages.TrackerBlock, [[0.3 + 0.1 * v, 0.02 * v, 0.1]] * TRACKER_BLOCK,
+                                                  sample_index=i, acq_time_ns=t) if i % TRACKER_BLOCK == 0 else None),
             "features": messages.features_message(rng.standard_normal(4), [v, 0.1 * v, -v], sample_index=i, acq_time_ns=t),
             "decoder/position": messages.DecodedPosition(x_m=0.3 + 0.1 * v, y_m=0.02, z_m=0.1, y=[v, 0.1, -v], model_version="0123456789abcdef"),
             "robot/target": messages.RobotTarget(x_m=0.5, y_m=0.1 * v, z_m=0.6),
@@ -83,6 +89,8 @@ def session_payloads(seconds: float, site: str, session_id: str, t0: int) -> lis
         }
         for stream in STREAMS:
             msg = msgs[stream]
+            if msg is None:
+                continue
             if not msg.header.acq_time_ns:
                 msg.header.sample_index, msg.header.acq_time_ns = i, t
             out.append(st.payload(stream, msg))
@@ -238,6 +246,9 @@ class Load:
 def measure_process(cmd: list[str], ready: Any, load_payloads: list[tuple[str, bytes]], speed: float,
                     endpoint: str, site: str, stop: Any) -> dict[str, Any]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("NEUROGAZE_")}
+    # Both the recorder and the bare subscriber run Zenoh with the services' runtime pools
+    # ([service] zenoh_runtime), so the baseline is the same Zenoh.
+    env.setdefault("ZENOH_RUNTIME", _ZENOH_RUNTIME)
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     lines: list[str] = []
     got_ready = threading.Event()
