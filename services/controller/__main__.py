@@ -4,8 +4,9 @@ Every decoded position is mapped into the robot's workspace (:class:`shared.robo
 and turned at once into a joint velocity command by eq. (25) (:class:`shared.robot.controller.ArmController`)
 with the newest joint state, so the command leaves within one hop of the decoded sample and carries
 its acquisition stamps (latency is measured from the EEG sample to the simulator).  A timer (every
-10 ms while positions flow, every 2 ms once they stop) keeps commanding when positions stop: the
-controller's watchdog then brings the arm to a smooth stop after ``watchdog_timeout`` (50 ms).  A :class:`SessionEvent` marker with ``detail_json``
+10 ms while positions flow; every 2 ms once none came for 10 ms) keeps commanding when positions
+stop: the controller's watchdog then brings the arm to a smooth stop after ``watchdog_timeout``
+(50 ms).  A :class:`SessionEvent` marker with ``detail_json``
 ``{"estop": true}`` on ``session/events`` latches the emergency stop (``{"estop": false}`` releases it).
 A position older than ``max_position_age_s`` (from its acquisition stamp) is dropped and counted, not
 commanded: after a network cut the positions queued meanwhile arrive in a burst, seconds old.
@@ -27,7 +28,8 @@ from shared import keys, messages
 from shared.service import QueuePolicy, Service, service_main
 
 NAME = "controller"
-# While positions arrive, the watchdog thread looks every this many control periods (10 ms).
+# While positions arrive, the watchdog thread looks every this many control periods (10 ms), and
+# commands on its own once the newest position is that old.
 _FLOWING_CHECK = 5
 
 
@@ -127,7 +129,9 @@ def run(svc: Service, _args: Any) -> int:
         while not svc.stopping.wait(wait):
             with lock:
                 since = time.monotonic() - last_target["t"]
-                if since >= 2 * period:  # a position overdue by a whole period: positions stopped
+                # Positions stopped (not merely late: on a loaded 2-core machine they come in small
+                # bunches, and a threshold of one or two periods commanded ~140 extra times a second).
+                if since >= _FLOWING_CHECK * period:
                     command(None, None)
                     wait = period
                 else:
