@@ -4,8 +4,9 @@ Opens the configured source (``[acquisition] source``: ``synthetic`` or ``replay
 CSV files or of a recorded MCAP session (the same file for every stream); see
 :mod:`shared.acquisition` for every source), brings each of its streams (EEG, EMG, tracker) to the
 500 Hz processing clock (:class:`shared.live.acquire.To500Hz`) and publishes one message per sample
-on ``eeg/raw``, ``emg/raw`` and ``tracker/raw``, with sample index (on the 500 Hz clock, equal across
-streams), acquisition time (wall clock when the sample left acquisition) and the current session id
+on ``eeg/raw`` and ``emg/raw`` and one per source block (20 ms) on ``tracker/raw``, with sample
+index (on the 500 Hz clock, equal across streams; by default counted from the Unix epoch,
+``[acquisition] index_origin``, so a restart carries on), acquisition time (wall clock when the sample left acquisition) and the current session id
 (from ``session/events``).  Each stream's :class:`StreamInfo` is published at start and every second,
 for subscribers that join late.  Publishers block rather than drop (nothing may be lost upstream of
 the recorder).  A source that fails ends the service with a clear error and a non-zero exit code.
@@ -79,6 +80,13 @@ def run(svc: Service, _args: Any) -> int:
         svc.log.error("cannot open the source", extra={"reason": str(exc)})
         print(f"acquisition: error: {exc}", file=sys.stderr)
         return 2
+    if cfg["index_origin"] not in ("clock", "zero"):
+        print(f"acquisition: error: acquisition.index_origin must be 'clock' or 'zero', got {cfg['index_origin']!r}",
+              file=sys.stderr)
+        return 2
+    # Indices on the 500 Hz clock since the epoch: a restarted acquisition does not start again at 0
+    # (which a running session would never see as new samples), it resumes after its outage.
+    origin = time.time_ns() // 2_000_000 if cfg["index_origin"] == "clock" else 0
     session = {"id": ""}
     # The tracker is not on the real-time path: each block the source delivers (20 ms) goes out as
     # one message, at its first sample's index and ahead of the EEG sample of that index, so the
@@ -176,7 +184,7 @@ def run(svc: Service, _args: Any) -> int:
                         queues[kind].popleft()
                         cursor[kind] = 0
                         cond.notify_all()  # a reader may be waiting for room
-                msg = messages.sample_block(_KINDS[kind], rows[start:stop], sample_index=index,
+                msg = messages.sample_block(_KINDS[kind], rows[start:stop], sample_index=origin + index,
                                             acq_time_ns=time.time_ns(), session_id=session["id"])
                 data_pubs[kind].put(msg)
 

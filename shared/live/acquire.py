@@ -26,7 +26,7 @@ class To500Hz:
         self.info = info
         self.n_out = 0
         self.gaps = 0
-        self._next_in = 0
+        self._next_in: int | None = None  # the first block sets it: a replay need not start at 0
         if info.kind == "tracker":
             self._interp: PositionInterpolator | None = PositionInterpolator(EEG_RATE, n_axes=info.n_channels)
             self._resampler: Resampler | None = None
@@ -36,7 +36,7 @@ class To500Hz:
             self._resampler = Resampler(info.rate, EEG_RATE, info.n_channels)
 
     def feed(self, block: SampleBlock) -> tuple[int, np.ndarray]:
-        if block.first_index != self._next_in:
+        if self._next_in is not None and block.first_index != self._next_in:
             self.gaps += max(0, block.first_index - self._next_in)
         self._next_in = block.next_index
         first = self.n_out

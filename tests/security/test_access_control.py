@@ -24,6 +24,7 @@ from __future__ import annotations
 import copy
 import socket
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -35,8 +36,8 @@ from tests.security.bus import Inbox, Router, key, message, publisher, role_clie
 
 HOSTS = (
     HostSpec("amplifier", ("127.0.0.2",), ("acquisition",)),
-    HostSpec("compute", ("127.0.0.3",), ("preprocessing", "decoder", "session", "recorder", "catalog", "liveview",
-                                         "operator")),
+    HostSpec("compute", ("127.0.0.3",), ("preprocessing", "decoder", "session", "recorder", "catalog", "trainer",
+                                         "liveview", "operator")),
     HostSpec("robot", ("127.0.0.4",), ("controller", "simulator")),
 )
 N = 20  # messages per sender
@@ -219,6 +220,51 @@ def test_raw_eeg_reaches_only_its_readers(certs, tmp_path, knowing):
             assert not inbox.tags("eeg/raw"), f"{name} received raw EEG: {inbox.tags('eeg/raw')}"
         for name, inbox in {"preprocessing": reader, "recorder": recorder}.items():
             assert "attack decoder" not in inbox.tags("eeg/raw"), f"{name} received EEG injected by the decoder role"
+    finally:
+        for s in sessions:
+            s.close()
+        assert router.stop() == 0
+
+
+def _ask(session: zenoh.Session, key_expr: str, timeout: float = 3.0) -> list[bytes]:
+    """The replies to one query; the list is complete once Zenoh finalises the query (all replies in,
+    or ``timeout`` for a query that the router dropped)."""
+    return [r.ok.payload.to_bytes() for r in session.get(key_expr, timeout=timeout) if r.ok is not None]
+
+
+def test_only_the_trainer_and_the_operator_reach_the_registry(certs, tmp_path):
+    router = _router(certs, tmp_path, "compute")
+    sessions = []
+    try:
+        def client(name: str) -> zenoh.Session:
+            s = role_client(router.endpoint, certs / "compute", name)
+            sessions.append(s)
+            return s
+
+        asked: list[str] = []
+
+        def registry(query: Any) -> None:
+            asked.append(str(query.key_expr))
+            query.reply(str(query.key_expr), b"registry")
+
+        def job_offer(query: Any) -> None:
+            query.reply(str(query.key_expr), b"accepted")
+
+        owner = client("catalog")
+        served = [owner.declare_queryable(key("@svc/catalog/registry"), registry)]
+        trainer = client("trainer")
+        served.append(trainer.declare_queryable(key("@svc/trainer/job"), job_offer))
+        # Positive controls: the trainer and the operator get the registry's answer; the owner can
+        # offer the trainer a job.
+        assert _ask(trainer, key("@svc/catalog/registry")) == [b"registry"]
+        assert _ask(client("operator"), key("@svc/catalog/registry")) == [b"registry"]
+        assert _ask(owner, key("@svc/trainer/job")) == [b"accepted"]
+        before = len(asked)
+        # Roles without the grant: their queries never reach the owner, and nothing comes back.
+        for name in ("liveview", "decoder", "preprocessing"):
+            assert _ask(client(name), key("@svc/catalog/registry")) == [], name
+        assert _ask(client("liveview"), key("@svc/trainer/job")) == []
+        assert len(asked) == before, asked
     finally:
         for s in sessions:
             s.close()

@@ -68,3 +68,21 @@ def test_a_stream_without_the_models_channels_is_refused(fitted):
     live.set_model(model, "v1")
     with pytest.raises(StreamMismatch, match="the model needs"):
         live.set_stream([l for l in labels if l != model.channels[0]])
+
+
+def test_to_500hz_counts_source_gaps_from_the_first_block_not_from_zero():
+    from shared.acquisition.block import SampleBlock, StreamInfo
+    from shared.live.acquire import To500Hz
+
+    info = StreamInfo("replay", "eeg", ("Fz", "Cz"), ("uV", "uV"), 500.0, "file:x.mcap")
+
+    def block(first: int, n: int) -> SampleBlock:
+        t = (first + np.arange(n)) / 500.0
+        return SampleBlock(first_index=first, timestamps=t, data=np.zeros((n, 2)), info=info)
+
+    conv = To500Hz(info)
+    conv.feed(block(898_765_432_100, 10))  # a recording whose indices count from the epoch
+    conv.feed(block(898_765_432_110, 10))
+    assert conv.gaps == 0
+    conv.feed(block(898_765_432_125, 10))  # five samples missing in the source
+    assert conv.gaps == 5
