@@ -177,7 +177,7 @@ def run(svc: Service, _args: Any) -> int:
                 if due_now.get(kind) != index:
                     continue
                 with cond:
-                    first, rows = queues[kind][0]
+                    _, rows = queues[kind][0]
                     start = cursor[kind]
                     cursor[kind] = stop = rows.shape[0] if kind == "tracker" else start + 1
                     if stop == rows.shape[0]:
