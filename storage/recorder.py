@@ -137,10 +137,14 @@ class StreamCounts:
 
     def observe(self, header: Any, n_samples: int) -> None:
         """Count one message."""
+        self.count(header.publisher_id, header.seq, header.sample_index, n_samples)
+
+    def count(self, publisher_id: int, seq: int, index: int, n_samples: int) -> None:
+        """Count one message from its header's stamps (read once by the caller: a field read of a
+        protobuf message costs more than the counting)."""
         self.messages += 1
         self.samples += n_samples
-        self.tracker.observe(header.publisher_id, header.seq)
-        index = header.sample_index
+        self.tracker.observe(publisher_id, seq)
         if self.first_sample_index < 0:
             self.first_sample_index = index
         elif index > self.next_sample_index >= 0:
@@ -174,6 +178,10 @@ class _Route:
     kind: type
     samples: Callable[[Any], int]
     health: StreamStats | None
+    data: bool = field(init=False)  # a sample stream: no session state in its messages
+
+    def __post_init__(self) -> None:
+        self.data = self.kind not in (messages.StreamInfo, messages.ModelAnnouncement, messages.SessionEvent)
 
 
 @dataclass
@@ -316,13 +324,25 @@ class Recorder:
             return
         h = msg.header
         n_samples = route.samples(msg)
+        publisher, seq, index, acq, send = h.publisher_id, h.seq, h.sample_index, h.acq_time_ns, h.send_time_ns
         if route.health is not None:
-            route.health.on_received(h.publisher_id, h.seq, h.sample_index, h.acq_time_ns,
-                                     h.send_time_ns, receipt_ns, n_samples)
+            route.health.on_received(publisher, seq, index, acq, send, receipt_ns, n_samples)
         with self._lock:
             if self.failed is not None:
                 return
             try:
+                current = self._open
+                if route.data and current is not None:
+                    # The common case, first: a sample of a stream already in the open session's file.
+                    counts = current.streams.get(key)
+                    sid = h.session_id
+                    if counts is not None and (not sid or sid == current.session_id):
+                        writer = current.writer
+                        writer.write(counts.channel_id, payload, log_time_ns=acq or send or receipt_ns,
+                                     publish_time_ns=send or receipt_ns, sequence=seq)
+                        counts.count(publisher, seq, index, n_samples)
+                        writer.close_chunk_if_due()
+                        return
                 self._record(key, route, payload, msg, receipt_ns, n_samples)
             except LakeError as exc:
                 self._fail(exc)

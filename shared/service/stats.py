@@ -117,8 +117,10 @@ class LatencyWindow:
         if capacity < 2:
             raise ValueError(f"latency window capacity must be at least 2, got {capacity}")
         self.capacity = capacity
-        self._times = np.zeros(capacity, dtype=np.int64)
-        self._latency = np.zeros(capacity, dtype=np.int64)
+        # Python lists, not numpy arrays: every service adds to a window per message, and a list item
+        # is set in a third of the time of a numpy one; the arrays are built only for a report.
+        self._times: list[int] = [0] * capacity
+        self._latency: list[int] = [0] * capacity
         self._count = 0
 
     def add(self, time_ns: int, latency_ns: int) -> None:
@@ -133,14 +135,14 @@ class LatencyWindow:
 
     def latencies_ns(self) -> np.ndarray:
         """The latencies in the window (a copy, in no particular order)."""
-        return self._latency[: len(self)].copy()
+        return np.array(self._latency[: len(self)], dtype=np.int64)
 
     def percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0, 100.0)) -> tuple[float, ...]:
         """Percentiles of the window's latencies in milliseconds (NaN when empty)."""
         n = len(self)
         if n == 0:
             return tuple(float("nan") for _ in qs)
-        values = np.percentile(self._latency[:n], qs) / 1e6
+        values = np.percentile(np.array(self._latency[:n], dtype=np.int64), qs) / 1e6
         return tuple(float(v) for v in values)
 
     def rate_hz(self) -> float:
@@ -149,7 +151,7 @@ class LatencyWindow:
         if n < 2:
             return 0.0
         times = self._times[:n]
-        span = int(times.max() - times.min())
+        span = max(times) - min(times)
         return (n - 1) / (span / 1e9) if span > 0 else 0.0
 
 
