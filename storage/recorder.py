@@ -52,7 +52,7 @@ import socket
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -303,49 +303,68 @@ class Recorder:
 
     def on_sample(self, key: str, payload: bytes, receipt_ns: int) -> None:
         """Record one payload that arrived on ``key`` at ``receipt_ns`` (wall clock, ns)."""
-        route = self._routes.get(key)
-        if route is None:
-            with self._lock:
-                self._count("unknown_key")
-            if key not in self._unknown_logged and len(self._unknown_logged) < 100:
-                self._unknown_logged.add(key)
-                self.log.warning("unknown key not recorded", extra={"key": key})
-            return
-        try:
-            msg = messages.decode(route.kind, payload, key=key)
-        except messages.MessageError as exc:
-            if route.health is not None:
-                route.health.on_malformed()
-            with self._lock:
-                self._count("malformed")
-            self._bad_logs += 1
-            if self._bad_logs <= 10 or self._bad_logs % 1000 == 0:
-                self.log.error("refused payload", extra={"key": key, "reason": str(exc)})
-            return
-        h = msg.header
-        n_samples = route.samples(msg)
-        publisher, seq, index, acq, send = h.publisher_id, h.seq, h.sample_index, h.acq_time_ns, h.send_time_ns
-        if route.health is not None:
-            route.health.on_received(publisher, seq, index, acq, send, receipt_ns, n_samples)
+        self.on_samples(((key, payload),), receipt_ns)
+
+    def on_samples(self, samples: Iterable[tuple[str, bytes]], receipt_ns: int) -> None:
+        """Record a burst of ``(key, payload)`` that arrived by ``receipt_ns`` (wall clock, ns), in order.
+
+        The recorder's lock is taken once per burst and the chunk clock read once: the service
+        drains its queue in bursts, and per message these cost about as much as the writing.
+        """
+        routes = self._routes
+        decode = messages.decode
         with self._lock:
-            if self.failed is not None:
-                return
-            try:
-                current = self._open
-                if route.data and current is not None:
-                    # The common case, first: a sample of a stream already in the open session's file.
-                    counts = current.streams.get(key)
-                    sid = h.session_id
-                    if counts is not None and (not sid or sid == current.session_id):
-                        writer = current.writer
-                        writer.write(counts.channel_id, payload, log_time_ns=acq or send or receipt_ns,
-                                     publish_time_ns=send or receipt_ns, sequence=seq)
-                        counts.count(publisher, seq, index, n_samples)
-                        writer.close_chunk_if_due()
-                        return
-                self._record(key, route, payload, msg, receipt_ns, n_samples)
-            except LakeError as exc:
-                self._fail(exc)
+            for key, payload in samples:
+                route = routes.get(key)
+                if route is None:
+                    self._unknown(key)
+                    continue
+                try:
+                    msg = decode(route.kind, payload, key=key)
+                except messages.MessageError as exc:
+                    self._malformed(key, route, exc)
+                    continue
+                h = msg.header
+                n_samples = route.samples(msg)
+                publisher, seq, index, acq, send = h.publisher_id, h.seq, h.sample_index, h.acq_time_ns, h.send_time_ns
+                if route.health is not None:
+                    route.health.on_received(publisher, seq, index, acq, send, receipt_ns, n_samples)
+                if self.failed is not None:
+                    continue  # still counted in health: the file is closed, the bus is not
+                try:
+                    current = self._open
+                    if route.data and current is not None:
+                        # The common case, first: a sample of a stream already in the open file.
+                        counts = current.streams.get(key)
+                        sid = h.session_id
+                        if counts is not None and (not sid or sid == current.session_id):
+                            current.writer.write(counts.channel_id, payload, log_time_ns=acq or send or receipt_ns,
+                                                 publish_time_ns=send or receipt_ns, sequence=seq)
+                            counts.count(publisher, seq, index, n_samples)
+                            continue
+                    self._record(key, route, payload, msg, receipt_ns, n_samples)
+                except LakeError as exc:
+                    self._fail(exc)
+            current = self._open
+            if current is not None and self.failed is None:
+                try:
+                    current.writer.close_chunk_if_due()
+                except LakeError as exc:
+                    self._fail(exc)
+
+    def _unknown(self, key: str) -> None:
+        self._count("unknown_key")
+        if key not in self._unknown_logged and len(self._unknown_logged) < 100:
+            self._unknown_logged.add(key)
+            self.log.warning("unknown key not recorded", extra={"key": key})
+
+    def _malformed(self, key: str, route: _Route, exc: messages.MessageError) -> None:
+        if route.health is not None:
+            route.health.on_malformed()
+        self._count("malformed")
+        self._bad_logs += 1
+        if self._bad_logs <= 10 or self._bad_logs % 1000 == 0:
+            self.log.error("refused payload", extra={"key": key, "reason": str(exc)})
 
     def _record(self, key: str, route: _Route, payload: bytes, msg: Any, receipt_ns: int, n_samples: int) -> None:
         h = msg.header

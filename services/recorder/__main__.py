@@ -41,6 +41,7 @@ if TYPE_CHECKING:  # the heavy imports (Zenoh, DuckDB) wait until the recorder r
 NAME = "recorder"
 EXIT_LAKE = 3
 _BURST_S = 0.02
+_MAX_BURST = 1024  # messages written under one hold of the recorder's lock (its timer waits that long)
 
 __all__ = ["NAME", "EXIT_LAKE", "parser", "run", "run_args", "main"]
 
@@ -123,15 +124,20 @@ def run(svc: Service, args: argparse.Namespace) -> int:
     channel = subscriber.handler  # receive through the handler: the subscriber stays free to undeclare
 
     def drain() -> None:
-        on_sample = recorder.on_sample
+        on_samples = recorder.on_samples
         while True:
             try:
                 sample = channel.recv()
             except Exception:  # the channel closed: the subscriber was undeclared and drained
                 return
+            burst = []
             while sample is not None:
-                on_sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+                burst.append((str(sample.key_expr), sample.payload.to_bytes()))
+                if len(burst) >= _MAX_BURST:
+                    on_samples(burst, time.time_ns())
+                    burst = []
                 sample = channel.try_recv()
+            on_samples(burst, time.time_ns())
             # Let messages gather, then write them in one burst: a recorder needs no low latency, and
             # a burst runs with warm caches at about half the CPU per message of one wake-up each
             # (measured in benchmarks/bench_recorder.py).  The queue holds 180 ms even at 10x real time.
