@@ -200,7 +200,18 @@ class SessionLog:
                 changed = True
             if changed:
                 out.append(self.session_record())
-        elif kind == kinds.SESSION_END:
+        else:
+            # Every event of a session carries its subject and experiment: a recorder (re)started
+            # after SESSION_START learns them from the next phase or trial event.
+            learned = False
+            for attr in ("subject", "experiment"):
+                value = getattr(msg, attr)
+                if value and not getattr(self, attr):
+                    setattr(self, attr, value)
+                    learned = True
+            if learned:
+                out.append(self.session_record())
+        if kind == kinds.SESSION_END:
             self.ended = True
         elif kind == kinds.PHASE_START:
             self._phases[msg.phase] = _Span(time_ns)

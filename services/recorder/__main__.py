@@ -131,13 +131,19 @@ def run(svc: Service, args: argparse.Namespace) -> int:
             except Exception:  # the channel closed: the subscriber was undeclared and drained
                 return
             burst = []
+            closed = False
             while sample is not None:
                 burst.append((str(sample.key_expr), sample.payload.to_bytes()))
                 if len(burst) >= _MAX_BURST:
                     on_samples(burst, time.time_ns())
                     burst = []
-                sample = channel.try_recv()
+                try:
+                    sample = channel.try_recv()
+                except Exception:  # closed under us (undeclared on stop, or a full disk): keep the burst
+                    sample, closed = None, True
             on_samples(burst, time.time_ns())
+            if closed:
+                return
             # Let messages gather, then write them in one burst: a recorder needs no low latency, and
             # a burst runs with warm caches at about half the CPU per message of one wake-up each
             # (measured in benchmarks/bench_recorder.py).  The queue holds 180 ms even at 10x real time.

@@ -190,3 +190,20 @@ def test_free_space_falling_below_the_floor_finishes_the_file_and_stops(tmp_path
     [path] = rec.finished_files  # finished properly, not left as a .part
     assert "min_free_mb" in last(read_summary(path).records("recording"))["end_reason"]
     assert verify_file(path).messages == 1
+
+
+def test_a_recorder_started_after_session_start_learns_the_subject_from_a_later_event(tmp_path):
+    # A recorder restarted mid-session never sees SESSION_START; the phase and trial events the
+    # session sends carry the subject too, so the file still goes to the subject's folder.
+    rec, clocks, st = make(tmp_path)
+    st.feed(rec, "eeg/raw", eeg(0, sid="mid"))
+    assert "_unknown" in rec.recording.parts
+    st.feed(rec, "session/events", event(E.TRIAL_START, "mid", T0, subject="B", experiment="II",
+                                         phase="test", trial=1))
+    st.feed(rec, "session/events", event(E.TRIAL_END, "mid", T0 + 1_000_000, subject="Z", experiment="I",
+                                         phase="test", trial=1))
+    path = rec.close()
+    assert path.relative_to(tmp_path / "lake").as_posix() == "B/2026-01-01/mid.mcap"
+    session = last(read_summary(path).records("session"))
+    # The first event that names them wins; a later one does not overwrite what is known.
+    assert (session["subject"], session["experiment"]) == ("B", "II")
