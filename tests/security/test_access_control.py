@@ -21,8 +21,10 @@ alone stands in the way.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import socket
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +85,26 @@ def _router(certs: Path, tmp: Path, host: str, knowing: list[tuple] = ()) -> Rou
     return Router(f"router-{host}", config, tmp, f"tls/127.0.0.1:{port}")
 
 
+@contextlib.contextmanager
+def _lab(certs: Path, tmp: Path, host: str, knowing: list[tuple] = ()) -> Iterator[Callable[[str, str], zenoh.Session]]:
+    """The router of ``host`` and a maker of role clients ``client(host, role)``; every client is
+    closed and the router must stop cleanly afterwards."""
+    router = _router(certs, tmp, host, knowing)
+    sessions: list[zenoh.Session] = []
+
+    def client(client_host: str, name: str) -> zenoh.Session:
+        s = role_client(router.endpoint, certs / client_host, name)
+        sessions.append(s)
+        return s
+
+    try:
+        yield client
+    finally:
+        for s in sessions:
+            s.close()
+        assert router.stop() == 0
+
+
 def test_no_lab_certificate_no_connection(certs, tmp_path):
     router = _router(certs, tmp_path, "robot")
     try:
@@ -117,14 +139,7 @@ def _tcp_client(endpoint: str) -> zenoh.Session:
 def test_only_the_controller_commands_the_robot(certs, tmp_path, knowing):
     extra = [("role-simulator", ["declare_subscriber"], "egress", ["robot/command"]),
              ("router-compute", ["declare_subscriber"], "egress", ["robot/command"])] if knowing else []
-    router = _router(certs, tmp_path, "robot", extra)
-    sessions = []
-    try:
-        def client(host: str, name: str) -> zenoh.Session:
-            s = role_client(router.endpoint, certs / host, name)
-            sessions.append(s)
-            return s
-
+    with _lab(certs, tmp_path, "robot", extra) as client:
         arm = Inbox(client("robot", "simulator"), {key("robot/command"): None})
         # The compute host as the robot's router sees it: it may read everything the robot host sends.
         observer = Inbox(client("compute", "router"), {ALL: None})
@@ -155,10 +170,6 @@ def test_only_the_controller_commands_the_robot(certs, tmp_path, knowing):
         for inbox in (arm, observer):
             attacks = {t for t in inbox.tags("robot/command") if t.startswith("attack")}
             assert not attacks, f"commands from {attacks} got through"
-    finally:
-        for s in sessions:
-            s.close()
-        assert router.stop() == 0
 
 
 @pytest.mark.parametrize("knowing", [False, True], ids=["stock", "knowing"])
@@ -169,14 +180,7 @@ def test_raw_eeg_reaches_only_its_readers(certs, tmp_path, knowing):
              ("role-decoder", ["declare_subscriber"], "ingress", ["eeg/raw"]),
              ("router-robot", ["declare_subscriber"], "ingress", ["eeg/raw", "**"]),
              ("role-decoder", ["declare_subscriber"], "egress", ["eeg/raw"])] if knowing else []
-    router = _router(certs, tmp_path, "compute", extra)
-    sessions = []
-    try:
-        def client(host: str, name: str) -> zenoh.Session:
-            s = role_client(router.endpoint, certs / host, name)
-            sessions.append(s)
-            return s
-
+    with _lab(certs, tmp_path, "compute", extra) as client:
         reader = Inbox(client("compute", "preprocessing"), {key("eeg/raw"): None})
         recorder = Inbox(client("compute", "recorder"), {ALL: None})
         display = Inbox(client("compute", "liveview"), {key("eeg/raw"): None, key("**"): None, key("**/info"): None,
@@ -220,10 +224,6 @@ def test_raw_eeg_reaches_only_its_readers(certs, tmp_path, knowing):
             assert not inbox.tags("eeg/raw"), f"{name} received raw EEG: {inbox.tags('eeg/raw')}"
         for name, inbox in {"preprocessing": reader, "recorder": recorder}.items():
             assert "attack decoder" not in inbox.tags("eeg/raw"), f"{name} received EEG injected by the decoder role"
-    finally:
-        for s in sessions:
-            s.close()
-        assert router.stop() == 0
 
 
 def _ask(session: zenoh.Session, key_expr: str, timeout: float = 3.0) -> list[bytes]:
@@ -233,13 +233,9 @@ def _ask(session: zenoh.Session, key_expr: str, timeout: float = 3.0) -> list[by
 
 
 def test_only_the_trainer_and_the_operator_reach_the_registry(certs, tmp_path):
-    router = _router(certs, tmp_path, "compute")
-    sessions = []
-    try:
+    with _lab(certs, tmp_path, "compute") as on_compute:
         def client(name: str) -> zenoh.Session:
-            s = role_client(router.endpoint, certs / "compute", name)
-            sessions.append(s)
-            return s
+            return on_compute("compute", name)
 
         asked: list[str] = []
 
@@ -265,7 +261,3 @@ def test_only_the_trainer_and_the_operator_reach_the_registry(certs, tmp_path):
             assert _ask(client(name), key("@svc/catalog/registry")) == [], name
         assert _ask(client("liveview"), key("@svc/trainer/job")) == []
         assert len(asked) == before, asked
-    finally:
-        for s in sessions:
-            s.close()
-        assert router.stop() == 0
