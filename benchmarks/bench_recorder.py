@@ -384,6 +384,51 @@ def bench_catalog(n_sessions: int, work: Path) -> dict[str, Any]:
     }
 
 
+# --- E: what an hour of chunks costs in memory ------------------------------------------------------
+
+
+def bench_summary_memory(work: Path, chunks: int = 3600) -> dict[str, Any]:
+    """Memory a writer holds for the summary after ``chunks`` chunks (an hour at one a second) of every
+    channel of a session: ours against ``mcap.writer.Writer`` (tracemalloc, after the first 10)."""
+    import tracemalloc
+
+    from mcap.writer import CompressionType, Writer
+
+    from storage.mcap_writer import SessionWriter
+
+    topics = [f"/{s}" for s in STREAMS] + ["/session/events", "/model/announce", "/eeg/info"]
+    payload = b"\x0a\x02\x08\x01" + bytes(16)
+    out: dict[str, Any] = {}
+
+    def measure(name: str, add: Any, close_chunk: Any, finish: Any) -> None:
+        tracemalloc.start()
+        try:
+            start = 0
+            for k in range(chunks):
+                for channel in range(len(topics)):
+                    add(channel, k)
+                close_chunk()
+                if k == 9:
+                    start = tracemalloc.get_traced_memory()[0]
+            grown = tracemalloc.get_traced_memory()[0] - start
+        finally:
+            tracemalloc.stop()
+        finish()
+        out[name] = {"bytes_per_chunk": grown / (chunks - 10), "mb_per_hour": grown / (chunks - 10) * 3600 / 1e6}
+
+    ours = SessionWriter(work / "mem_ours.mcap", fsync=False)
+    ids = [ours.channel(t, messages.EegBlock) for t in topics]
+    measure("ours", lambda c, k: ours.write(ids[c], payload, log_time_ns=k, publish_time_ns=k, sequence=k),
+            ours.close_chunk, ours.finish)
+    with open(work / "mem_mcap.mcap", "wb") as f:
+        w = Writer(f, chunk_size=1 << 40, compression=CompressionType.ZSTD)
+        w.start()
+        sid = w.register_schema("x", "protobuf", messages.file_descriptor_set())
+        cids = [w.register_channel(t, "protobuf", sid) for t in topics]
+        measure("mcap_writer", lambda c, k: w.add_message(cids[c], k, payload, k, k), w.flush, w.finish)
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="session length of the in-process run")
@@ -417,6 +462,10 @@ def main() -> int:
         q = c["query_ms"]
         print(f"D. drift over {c['drift_sessions']} sessions ({c['drift_evaluations']} evaluations): drift_trend "
               f"{q['drift_trend']:.1f} ms, drift_monthly {q['drift_monthly']:.1f} ms (count(*) baseline {q['count_baseline']:.1f} ms)")
+        e = bench_summary_memory(work)
+        print(f"E. memory held for the summary, per 1-s chunk of all {len(STREAMS) + 3} channels: ours "
+              f"{e['ours']['bytes_per_chunk']:.0f} B ({e['ours']['mb_per_hour']:.2f} MB per hour of recording), "
+              f"mcap.writer.Writer {e['mcap_writer']['bytes_per_chunk']:.0f} B ({e['mcap_writer']['mb_per_hour']:.2f} MB/hour)")
         print("targets:")
         print(f"   recorder keeps up with 10x (in process): {a['x_real_time']['recorder']:.1f}x "
               f"{'PASS' if a['x_real_time']['recorder'] >= 10 else 'FAIL'}")

@@ -159,7 +159,7 @@ class SessionWriter:
     -----
     Thread-safe: the recorder's receiving thread writes while its timer closes chunks.  Memory is
     the open chunk (its records and one ``array`` of index pairs per channel) plus ~150 bytes per
-    closed chunk for the summary's chunk index.
+    closed chunk for the summary's chunk index (all of them in one ``bytearray``).
     """
 
     def __init__(
@@ -191,7 +191,8 @@ class SessionWriter:
         self._schemas: dict[str, Schema] = {}
         self._channels: dict[str, Channel] = {}
         self._channel_records: list[Channel] = []
-        self._chunk_indexes: list[bytes] = []  # serialised ChunkIndex records, ~150 B each
+        self._chunk_indexes = bytearray()  # the serialised ChunkIndex records, ~150 B each
+        self._chunk_count = 0
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._channel_counts: dict[int, int] = {}
@@ -378,11 +379,12 @@ class SessionWriter:
         self._emit(indexes)
         # The chunk is in the file: the state below changes only now, so a failed write leaves the
         # chunk open and counted nowhere.
-        self._chunk_indexes.append(_serialise(ChunkIndex(
+        self._chunk_indexes += _serialise(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_at,
             chunk_length=len(chunk), message_index_offsets=offsets, message_index_length=len(indexes),
             compression="" if self.compression == "none" else self.compression,
-            compressed_size=len(compressed), uncompressed_size=len(records))))
+            compressed_size=len(compressed), uncompressed_size=len(records)))
+        self._chunk_count += 1
         self._start_time = start if self._start_time is None else min(self._start_time, start)
         self._end_time = max(self._end_time, end)
         self._chunk = bytearray()
@@ -427,11 +429,11 @@ class SessionWriter:
         group(Opcode.CHANNEL, [_serialise(c) for c in self._channel_records])
         group(Opcode.STATISTICS, [_serialise(Statistics(
             attachment_count=len(self._attachment_indexes), channel_count=len(self._channel_records),
-            channel_message_counts=dict(self._channel_counts), chunk_count=len(self._chunk_indexes),
+            channel_message_counts=dict(self._channel_counts), chunk_count=self._chunk_count,
             message_count=sum(self._channel_counts.values()),
             message_end_time=self._end_time, message_start_time=self._start_time or 0,
             metadata_count=len(self._metadata_indexes), schema_count=len(self._schemas)))])
-        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.CHUNK_INDEX, [self._chunk_indexes])
         group(Opcode.ATTACHMENT_INDEX, [_serialise(a) for a in self._attachment_indexes])
         group(Opcode.METADATA_INDEX, [_serialise(m) for m in self._metadata_indexes])
         offset_start = summary_start + len(summary)
