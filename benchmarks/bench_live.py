@@ -65,11 +65,12 @@ def cpu_seconds(pid: int) -> float | None:
 class Stack:
     """A router and the five services on localhost, peers through the router (as ``neurogaze up``)."""
 
-    def __init__(self, logs: Path, health_window: int, view: bool) -> None:
+    def __init__(self, logs: Path, health_window: int, view: bool, realtime_priority: int = 0) -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.logs = logs
         py = sys.executable
-        common = ["--mode", "peer", "--connect", self.endpoint, "--set", f"service.health_window={health_window}"]
+        common = ["--mode", "peer", "--connect", self.endpoint, "--set", f"service.health_window={health_window}",
+                  "--set", f"service.realtime_priority={realtime_priority}"]
         self.commands = {"router": [py, "-m", "shared", "router", "--listen", self.endpoint]}
         for name in SERVICES:
             self.commands[name] = [py, "-m", f"services.{name}", *common]
@@ -162,9 +163,10 @@ def health(endpoint: str) -> dict[str, Any]:
     return out
 
 
-def run_pipeline(minutes: float, calibration_s: float, view: bool, logs: Path) -> dict[str, Any]:
+def run_pipeline(minutes: float, calibration_s: float, view: bool, logs: Path,
+                 realtime_priority: int = 0) -> dict[str, Any]:
     test_s = minutes * 60.0
-    stack = Stack(logs, health_window=max(int(test_s * RATE_HZ), 4096), view=view)
+    stack = Stack(logs, health_window=max(int(test_s * RATE_HZ), 4096), view=view, realtime_priority=realtime_priority)
     stack.start()
     report: dict[str, Any] = {}
     stop_watching = threading.Event()
@@ -238,6 +240,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="run the live view beside the services, watched by a Foxglove client of this process "
                              "subscribed to every topic (a person watching)")
     parser.add_argument("--keep-logs", metavar="DIR", help="keep the services' logs in DIR")
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                        help="run the five services under SCHED_FIFO at N ([service] realtime_priority; "
+                             "needs root or CAP_SYS_NICE; default 0: the ordinary scheduler)")
     args = parser.parse_args(argv)
     if args.minutes <= 0 or args.calibration_seconds <= 0:
         parser.error("--minutes and --calibration-seconds must be positive")
@@ -261,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
           f"session with {args.calibration_seconds:g} s calibration, {args.minutes * 60:g} s test", flush=True)
     logs = Path(args.keep_logs) if args.keep_logs else Path(tempfile.mkdtemp(prefix="bench_live_"))
     logs.mkdir(parents=True, exist_ok=True)
-    r = run_pipeline(args.minutes, args.calibration_seconds, args.view, logs)
+    r = run_pipeline(args.minutes, args.calibration_seconds, args.view, logs, args.realtime_priority)
     h = r["health"]
     print()
     after = baseline("after")

@@ -177,6 +177,7 @@ class Service:
         if runtime and "ZENOH_RUNTIME" not in os.environ and self.settings.mode != "router":
             # Read by Zenoh when it first builds its runtime in this process (the first session).
             os.environ["ZENOH_RUNTIME"] = runtime
+        self._request_realtime(int(self.config.section("service")["realtime_priority"]))
         if self._handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous_handlers[sig] = signal.signal(sig, self._on_signal)
@@ -196,6 +197,21 @@ class Service:
                                         "listen": list(self.settings.listen),
                                         "zenoh_id": str(self.session.zid())})
         return self
+
+    def _request_realtime(self, priority: int) -> None:
+        """``SCHED_FIFO`` at ``priority`` for this thread, before Zenoh starts its own threads (they,
+        and every thread started later, inherit it); 0 leaves the ordinary scheduler."""
+        if priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError, ValueError) as exc:
+            self.log.warning("real-time scheduling refused: running under the ordinary scheduler", extra={
+                "priority": priority, "error": str(exc),
+                "hint": "needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least the priority "
+                        "(ulimit -r; systemd: LimitRTPRIO= and AmbientCapabilities=CAP_SYS_NICE)"})
+            return
+        self.log.info("real-time scheduling", extra={"policy": "SCHED_FIFO", "priority": priority})
 
     def __enter__(self) -> Service:
         return self.start()
