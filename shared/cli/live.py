@@ -56,6 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lake", metavar="DIR", help="lake root the recorder writes the session's MCAP file to "
                    "(default: $NEUROGAZE_LAKE, else ~/.local/share/neurogaze/lake)")
     p.add_argument("--no-record", action="store_true", help="do not start the recorder and the catalog owner")
+    p.add_argument("--realtime-priority", type=int, default=10, metavar="N",
+                   help="run the five real-time services under SCHED_FIFO at N (1-99) where this user may "
+                        "(root, CAP_SYS_NICE or ulimit -r); 0: the ordinary scheduler (default 10)")
     p.set_defaults(func=_cmd_up)
 
 
@@ -354,8 +357,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
            "--set", f"acquisition.seed={args.seed}", "--set", f"acquisition.month={args.month}",
            "--set", f"acquisition.speed={args.speed}"]
     commands = {"router": [python, "-m", "shared", "router", "--listen", endpoint]}
+    scheduling = _realtime_scheduling(args.realtime_priority)
+    _progress(f"scheduling of the real-time services: {scheduling['note']}")
+    rt = ["--set", f"service.realtime_priority={scheduling['priority']}"]
     for name in SERVICES:
-        commands[name] = [python, "-m", f"services.{name}", *common, *(acq if name == "acquisition" else [])]
+        commands[name] = [python, "-m", f"services.{name}", *common, *rt, *(acq if name == "acquisition" else [])]
     if args.view:  # off by default: display only, never on the real-time path
         commands["liveview"] = [python, "-m", "services.liveview", *common]
         _progress("live view: connect Foxglove to ws://127.0.0.1:8765")
@@ -392,7 +398,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
             f.close()
         return codes
 
-    report: dict[str, Any] = {"router": endpoint}
+    report: dict[str, Any] = {"router": endpoint, "scheduling": scheduling}
     try:
         for name, cmd in commands.items():
             out = subprocess.DEVNULL
@@ -445,6 +451,33 @@ def _cmd_up(args: argparse.Namespace) -> int:
     return 0
 
 
+def _realtime_scheduling(priority: int) -> dict:
+    """Whether this user may run threads under ``SCHED_FIFO`` at ``priority``: tried on a thread of
+    our own, which then goes back to the ordinary scheduler (always allowed)."""
+    if not 0 <= priority <= 99:
+        raise UserError(f"--realtime-priority must be 0 (off) to 99, got {priority}")
+    if priority == 0:
+        return {"policy": "ordinary", "priority": 0, "note": "ordinary scheduler (--realtime-priority 0)"}
+    outcome: list[str] = []
+
+    def attempt() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            outcome.append(str(exc))
+            return
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+    probe = threading.Thread(target=attempt, name="realtime probe")
+    probe.start()
+    probe.join()
+    if outcome:
+        return {"policy": "ordinary", "priority": 0,
+                "note": f"ordinary scheduler: SCHED_FIFO {priority} refused ({outcome[0]}; it needs root, "
+                        "CAP_SYS_NICE or `ulimit -r` of at least the priority)"}
+    return {"policy": "SCHED_FIFO", "priority": priority, "note": f"SCHED_FIFO at priority {priority}"}
+
+
 def _recorded(svc: Any, session_id: str, timeout: float) -> dict:
     """Where the recorder put the session, as the catalog owner indexed it (waits for both)."""
     from shared.service import query_health
@@ -491,6 +524,7 @@ def _up_summary(report: dict) -> dict:
     cmd = services.get("simulator", {}).get("streams", {}).get("robot/command (in)", {})
     return {
         "router": report["router"],
+        "scheduling": report.get("scheduling"),
         "services": {n: {"pid": s.get("pid"), "host": s.get("host"), "model_version": s.get("model_version"),
                          **({"error": s["error"]} if "error" in s else {})} for n, s in services.items()},
         "streams": streams,

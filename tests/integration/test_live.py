@@ -54,6 +54,14 @@ def test_up_runs_a_whole_session(tmp_path):
     assert all(0.3 < test["cc"][ax] < 0.999 for ax in "xyz"), test
     assert all(0.1 < test["rmse_cm"][ax] < 20.0 for ax in "xyz"), test
     assert out["latency_ms"]["p50"] > 0  # measured, not judged here: benchmarks/bench_live.py does that
+    # Real-time scheduling where this user may have it (--realtime-priority 10 by default): each of the
+    # five services says in its log that it runs under SCHED_FIFO exactly when up found it allowed.
+    fifo = out["scheduling"]["policy"] == "SCHED_FIFO"
+    assert out["scheduling"]["priority"] == (10 if fifo else 0), out["scheduling"]
+    for name in ("acquisition", "preprocessing", "decoder", "controller", "simulator"):
+        log = (tmp_path / f"{name}.log").read_text()
+        assert ('"event": "real-time scheduling"' in log) == fifo, (name, out["scheduling"])
+    assert '"event": "real-time scheduling"' not in (tmp_path / "recorder.log").read_text()
     assert "x " in r.stdout and "RMSE" in r.stdout  # the readable table precedes the JSON
     # The recorder wrote the session to the lake and the catalog owner indexed it, metrics included.
     rec = out["recording"]
