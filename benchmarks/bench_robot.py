@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import numpy as np
 import pinocchio as pin
 
+from shared.realtime import leave_fifo
 from shared.robot.controller import ArmController, eq25_reference
 from shared.robot.model import Kinematics, load_joint_limits
 from shared.robot.simulator import Simulator, request_realtime_priority
@@ -154,7 +154,7 @@ def bench_paced(seconds: float) -> dict[str, object]:
     figures["realtime_priority"] = granted
     if granted:
         figures["paced_fifo"] = _paced_figures(seconds)
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        leave_fifo()
     return figures
 
 

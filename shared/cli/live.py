@@ -94,7 +94,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
     import numpy as np
 
     from shared import keys, messages
-    from shared.live.models import announcement, model_from_announcement
+    from shared.live.models import announcement
     from shared.live.session import IndexedCollector, fit_from_trials, score_test, trial_from
     from shared.model_file import ModelFileError, load_model, save_model
     from shared.pipeline import PipelineConfig
@@ -110,7 +110,6 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
     infos: dict[str, list[str]] = {}
     info_arrived = threading.Condition()
     collectors: dict[str, IndexedCollector] = {}
-    versions: dict[int, str] = {}
     first_decoded: dict[str, int] = {}
     decoded_seen = threading.Condition()
 
@@ -452,28 +451,18 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 def _realtime_scheduling(priority: int) -> dict:
-    """Whether this user may run threads under ``SCHED_FIFO`` at ``priority``: tried on a thread of
-    our own, which then goes back to the ordinary scheduler (always allowed)."""
+    """The scheduler ``up`` gives the five real-time services: ``SCHED_FIFO`` at ``priority`` if this
+    user may have it (:func:`shared.realtime.fifo_refusal`), else the ordinary one."""
+    from shared.realtime import fifo_refusal
+
     if not 0 <= priority <= 99:
         raise UserError(f"--realtime-priority must be 0 (off) to 99, got {priority}")
     if priority == 0:
         return {"policy": "ordinary", "priority": 0, "note": "ordinary scheduler (--realtime-priority 0)"}
-    outcome: list[str] = []
-
-    def attempt() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as exc:
-            outcome.append(str(exc))
-            return
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-
-    probe = threading.Thread(target=attempt, name="realtime probe")
-    probe.start()
-    probe.join()
-    if outcome:
+    refused = fifo_refusal(priority)
+    if refused is not None:
         return {"policy": "ordinary", "priority": 0,
-                "note": f"ordinary scheduler: SCHED_FIFO {priority} refused ({outcome[0]}; it needs root, "
+                "note": f"ordinary scheduler: SCHED_FIFO {priority} refused ({refused}; it needs root, "
                         "CAP_SYS_NICE or `ulimit -r` of at least the priority)"}
     return {"policy": "SCHED_FIFO", "priority": priority, "note": f"SCHED_FIFO at priority {priority}"}
 

@@ -31,6 +31,7 @@ from typing import Iterable, Sequence
 import mujoco
 import numpy as np
 
+from shared.realtime import request_realtime_priority  # re-exported: the simulator's loop asks for it
 from shared.robot.model import END_EFFECTOR, load_home_configuration, load_mujoco_model
 
 __all__ = [
@@ -258,26 +259,6 @@ class RealTimePacer:
             now = time.perf_counter()
             if now >= deadline:
                 return now - deadline
-
-
-def request_realtime_priority(priority: int = 10) -> bool:
-    """Ask Linux to run this process under ``SCHED_FIFO`` at ``priority``; True if granted.
-
-    A paced 500 Hz loop sleeps most of each period, so real-time scheduling costs other processes
-    little, while it stops a busy machine from preempting the loop past its deadline (with two cores
-    shared with other work, ordinary scheduling shows stalls of tens of milliseconds).  Needs root or
-    ``CAP_SYS_NICE``; without them nothing changes and False is returned.
-    """
-    import os
-
-    setter = getattr(os, "sched_setscheduler", None)
-    if setter is None:
-        return False
-    try:
-        setter(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, ValueError):
-        return False
-    return True
 
 
 def save_png(path: str | Path, image: np.ndarray) -> Path:

@@ -3,6 +3,7 @@
 A service is a short loop around library code::
 
     from shared import keys, messages
+from shared.realtime import HINT, request_fifo
     from shared.service import QueuePolicy, Service, service_main
 
     def run(svc: Service, args) -> None:
@@ -41,6 +42,7 @@ import zenoh
 
 import shared
 from shared import keys, messages
+from shared.realtime import HINT, request_fifo
 from shared.service.bus import BusError, Publisher, QueuePolicy, Subscription, ZenohSettings, message_encoding, open_session
 from shared.service.config import Config, ConfigError, add_config_arguments, config_from_args, load_config
 from shared.service.logs import service_logger
@@ -203,13 +205,10 @@ class Service:
         and every thread started later, inherit it); 0 leaves the ordinary scheduler."""
         if priority <= 0:
             return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError, ValueError) as exc:
+        refused = request_fifo(priority)
+        if refused is not None:
             self.log.warning("real-time scheduling refused: running under the ordinary scheduler", extra={
-                "priority": priority, "error": str(exc),
-                "hint": "needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least the priority "
-                        "(ulimit -r; systemd: LimitRTPRIO= and AmbientCapabilities=CAP_SYS_NICE)"})
+                "priority": priority, "error": refused, "hint": HINT})
             return
         self.log.info("real-time scheduling", extra={"policy": "SCHED_FIFO", "priority": priority})
 
