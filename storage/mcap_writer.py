@@ -354,7 +354,7 @@ class SessionWriter:
         self.chunks += 1
 
     def _write_chunk(self) -> None:
-        records = bytes(self._chunk)
+        records = self._chunk  # replaced by a new buffer below, once the chunk is in the file
         pairs = self._pairs
         start = min(min(p[0::2]) for p in pairs.values())
         end = max(max(p[0::2]) for p in pairs.values())
