@@ -280,12 +280,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  baseline  p50 {chain['acq_latency_p50_ms']:7.3f} ms   p99 {chain['acq_latency_p99_ms']:8.3f} ms   "
           "(pure Zenoh, same topology; mean of before and after)")
     print(f"  ratio     p50 {p50 / chain['acq_latency_p50_ms']:7.2f} x    p99 {p99 / chain['acq_latency_p99_ms']:8.2f} x")
-    print("  per hop (acquisition stamp -> receipt, p50 / p99 ms):")
+    print("  per hop (acquisition stamp -> receipt, p50 / p99 ms; last hop = publisher's send -> receipt;"
+          " handler = receipt -> the handler's return, what was published on the way included):")
     for key, svc in (("eeg/raw", "preprocessing"), ("features", "decoder"), ("decoder/position", "controller"),
                      ("robot/command", "simulator")):
         s = _stream(h, svc, key, "in")
         print(f"    {key:<18} at {svc:<14} {s.acq_latency_p50_ms:7.3f} / {s.acq_latency_p99_ms:8.3f}   "
-              f"(last hop {s.latency_p50_ms:.3f} / {s.latency_p99_ms:.3f})")
+              f"(last hop {s.latency_p50_ms:.3f} / {s.latency_p99_ms:.3f}; "
+              f"handler {s.handler_p50_ms:.3f} / {s.handler_p99_ms:.3f})")
 
     print("\nsamples lost at 500 Hz (lossless streams, sequence gaps at the receiver over the whole run; counts are"
           " read one service after another while the streams flow):")

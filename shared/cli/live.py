@@ -338,6 +338,7 @@ def _health_summary(svc: Any, names: list[str]) -> dict:
                 "messages": s.messages, "lost": s.lost, "malformed": s.malformed,
                 "latency_p50_ms": round(s.latency_p50_ms, 3), "latency_p99_ms": round(s.latency_p99_ms, 3),
                 "acq_latency_p50_ms": round(s.acq_latency_p50_ms, 3), "acq_latency_p99_ms": round(s.acq_latency_p99_ms, 3),
+                "handler_p50_ms": round(s.handler_p50_ms, 3), "handler_p99_ms": round(s.handler_p99_ms, 3),
             } for s in h.streams},
             "counters": {c.name: c.value for c in h.counters},
         }
@@ -511,6 +512,16 @@ def _up_summary(report: dict) -> dict:
             entry["lost"] = got.get("lost", 0)
             streams[stream] = entry
     cmd = services.get("simulator", {}).get("streams", {}).get("robot/command (in)", {})
+    # Where the time goes, hop by hop along the real-time path: acquisition stamp -> receipt at each
+    # service, the last hop alone (publisher's send -> receipt) and the service's own handler.
+    hops = {}
+    for stream, at in (("eeg/raw", "preprocessing"), ("features", "decoder"), ("decoder/position", "controller"),
+                       ("robot/command", "simulator")):
+        got = services.get(at, {}).get("streams", {}).get(f"{stream} (in)", {})
+        if got:
+            hops[stream] = {"at": at, **{f"{name}_{q}_ms": got[f"{field}_{q}_ms"]
+                                         for name, field in (("acq", "acq_latency"), ("hop", "latency"), ("handler", "handler"))
+                                         for q in ("p50", "p99")}}
     return {
         "router": report["router"],
         "scheduling": report.get("scheduling"),
@@ -518,7 +529,7 @@ def _up_summary(report: dict) -> dict:
                          **({"error": s["error"]} if "error" in s else {})} for n, s in services.items()},
         "streams": streams,
         "latency_ms": {"p50": cmd.get("acq_latency_p50_ms", float("nan")), "p99": cmd.get("acq_latency_p99_ms", float("nan")),
-                       "from": "eeg/raw at acquisition", "to": "robot/command at the simulator"},
+                       "from": "eeg/raw at acquisition", "to": "robot/command at the simulator", "hops": hops},
         "metrics": {k: report["session"]["test"][k] for k in ("cc", "rmse_cm") if k in report["session"].get("test", {})},
         "recording": report.get("recording"),
         "exit_codes": report.get("exit_codes", {}),

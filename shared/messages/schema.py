@@ -308,6 +308,9 @@ MESSAGES: tuple[MessageSpec, ...] = (
             _f("latency_max_ms", "double", 16, "Publisher send to receipt here, maximum over the window."),
             _f("acq_latency_p50_ms", "double", 17, "Acquisition time to receipt here, median."),
             _f("acq_latency_p99_ms", "double", 18, "Acquisition time to receipt here, 99th percentile."),
+            _f("handler_p50_ms", "double", 19,
+               "Receipt here to the end of this service's handler (with what it published), median."),
+            _f("handler_p99_ms", "double", 20, "Receipt here to the end of the handler, 99th percentile."),
         ),
     ),
     MessageSpec(

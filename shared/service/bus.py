@@ -361,9 +361,8 @@ class Subscription:
 
     # --- receiving ---------------------------------------------------------------------------------
 
-    def _accept(self, sample: Any) -> Any | None:
-        """Decode and count one sample; None if it was refused."""
-        now = time.time_ns()
+    def _accept(self, sample: Any, now: int) -> Any | None:
+        """Decode and count one sample received at ``now`` (ns); None if it was refused."""
         encoding = sample.encoding
         if encoding != self._encoding and encoding not in _UNLABELLED:
             self._refuse(
@@ -394,18 +393,21 @@ class Subscription:
             self.log.error("refused payload", extra={"key": key, "reason": reason,
                                                      "malformed_total": self.stats.malformed})
 
-    def _call(self, msg: Any) -> None:
+    def _call(self, msg: Any, received_ns: int) -> None:
         try:
             self.handler(msg)  # type: ignore[misc]
         except Exception:
             if self._service_stats is not None:
                 self._service_stats.count("handler_errors")
             self.log.exception("handler failed", extra={"key": self.key})
+        # Receipt to the handler's return: this service's own share of a hop-by-hop latency.
+        self.stats.on_handled(received_ns, time.time_ns() - received_ns)
 
     def _on_inline(self, sample: Any) -> None:
-        msg = self._accept(sample)
+        now = time.time_ns()
+        msg = self._accept(sample, now)
         if msg is not None:
-            self._call(msg)
+            self._call(msg, now)
 
     def _run(self) -> None:
         handler = self._handler
@@ -414,9 +416,10 @@ class Subscription:
                 sample = handler.recv()
             except Exception:  # the channel closed: the subscriber was undeclared
                 return
-            msg = self._accept(sample)
+            now = time.time_ns()
+            msg = self._accept(sample, now)
             if msg is not None:
-                self._call(msg)
+                self._call(msg, now)
 
     def poll(self) -> Any | None:
         """The next queued message, or None if none is queued (for subscriptions without a handler)."""
@@ -426,7 +429,7 @@ class Subscription:
             sample = self._handler.try_recv()
             if sample is None:
                 return None
-            msg = self._accept(sample)
+            msg = self._accept(sample, time.time_ns())
             if msg is not None:
                 return msg
 

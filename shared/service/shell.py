@@ -77,6 +77,8 @@ def _stream_health(snap: StreamSnapshot) -> Any:
         latency_max_ms=_nan_to_zero(snap.latency_max_ms),
         acq_latency_p50_ms=_nan_to_zero(snap.acq_latency_p50_ms),
         acq_latency_p99_ms=_nan_to_zero(snap.acq_latency_p99_ms),
+        handler_p50_ms=_nan_to_zero(snap.handler_p50_ms),
+        handler_p99_ms=_nan_to_zero(snap.handler_p99_ms),
     )
 
 

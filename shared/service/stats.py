@@ -177,6 +177,8 @@ class StreamSnapshot:
     latency_max_ms: float
     acq_latency_p50_ms: float
     acq_latency_p99_ms: float
+    handler_p50_ms: float
+    handler_p99_ms: float
 
 
 class StreamStats:
@@ -205,6 +207,7 @@ class StreamStats:
         self.sequence = SequenceTracker()
         self.hop = LatencyWindow(window)  # publisher send -> here
         self.acq = LatencyWindow(window)  # acquisition -> here
+        self.handled = LatencyWindow(window)  # receipt -> the handler's return
         self.messages = 0
         self.samples = 0
         self.malformed = 0
@@ -245,6 +248,11 @@ class StreamStats:
                 self._next_sample = sample_index + n_samples
             return missed
 
+    def on_handled(self, received_ns: int, duration_ns: int) -> None:
+        """Count the time the service's handler took over one message received at ``received_ns``."""
+        with self._lock:
+            self.handled.add(received_ns, duration_ns)
+
     def on_malformed(self) -> None:
         """Count one payload refused on this stream."""
         with self._lock:
@@ -255,6 +263,7 @@ class StreamStats:
         with self._lock:
             p50, p99, pmax = self.hop.percentiles_ms()
             a50, a99 = self.acq.percentiles_ms((50.0, 99.0))
+            h50, h99 = self.handled.percentiles_ms((50.0, 99.0))
             seq = self.sequence
             return StreamSnapshot(
                 key=self.key,
@@ -275,6 +284,8 @@ class StreamStats:
                 latency_max_ms=pmax if self.direction == "subscribed" else float("nan"),
                 acq_latency_p50_ms=a50,
                 acq_latency_p99_ms=a99,
+                handler_p50_ms=h50,
+                handler_p99_ms=h99,
             )
 
 

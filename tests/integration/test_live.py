@@ -54,6 +54,12 @@ def test_up_runs_a_whole_session(tmp_path):
     assert all(0.3 < test["cc"][ax] < 0.999 for ax in "xyz"), test
     assert all(0.1 < test["rmse_cm"][ax] < 20.0 for ax in "xyz"), test
     assert out["latency_ms"]["p50"] > 0  # measured, not judged here: benchmarks/bench_live.py does that
+    # Each service's own share of the chain: receipt to its handler's return, which includes the put.
+    hops = out["latency_ms"]["hops"]
+    assert list(hops) == ["eeg/raw", "features", "decoder/position", "robot/command"]
+    for hop in hops.values():
+        assert 0 < hop["handler_p50_ms"] <= hop["handler_p99_ms"] and 0 < hop["hop_p50_ms"] <= hop["acq_p50_ms"], hop
+    assert hops["robot/command"]["acq_p50_ms"] == out["latency_ms"]["p50"]
     # Real-time scheduling where this user may have it (--realtime-priority 10 by default): each of the
     # five services says in its log that it runs under SCHED_FIFO exactly when up found it allowed.
     fifo = out["scheduling"]["policy"] == "SCHED_FIFO"

@@ -85,6 +85,11 @@ def test_stream_stats_counts_and_skipped_samples():
     snap = s.snapshot()
     assert (snap.messages, snap.lost, snap.skipped_samples, snap.malformed) == (5, 0, 2, 1)
     assert snap.latency_p50_ms == pytest.approx(1.0) and snap.acq_latency_p50_ms == pytest.approx(2.0)
+    assert np.isnan(snap.handler_p50_ms)  # no handler time recorded yet
+    for k in range(50):  # handler times 0.01 ... 0.50 ms
+        s.on_handled(now + k, (k + 1) * 10_000)
+    snap = s.snapshot()
+    assert snap.handler_p50_ms == pytest.approx(0.255) and snap.handler_p99_ms == pytest.approx(0.4951)
     with pytest.raises(ValueError, match="direction must be"):
         StreamStats("k", "t", "sideways", "fifo")
 
