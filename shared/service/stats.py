@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from array import array
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -117,10 +118,14 @@ class LatencyWindow:
         if capacity < 2:
             raise ValueError(f"latency window capacity must be at least 2, got {capacity}")
         self.capacity = capacity
-        # Python lists, not numpy arrays: every service adds to a window per message, and a list item
-        # is set in a third of the time of a numpy one; the arrays are built only for a report.
-        self._times: list[int] = [0] * capacity
-        self._latency: list[int] = [0] * capacity
+        # Flat int64 buffers, not lists: a list keeps one int object per entry alive and Python's
+        # garbage collector walks every entry of it at each full collection.  With windows sized to
+        # a 10-minute run (300,000 entries, several per stream) those collections stalled every
+        # service for tens of milliseconds and the chain's median latency went from 1.2-1.4 ms to
+        # 3-3.5 ms.  An item set costs ~40 ns more than a list's; the arrays are viewed by numpy
+        # only for a report.
+        self._times = array("q", bytes(8 * capacity))
+        self._latency = array("q", bytes(8 * capacity))
         self._count = 0
 
     def add(self, time_ns: int, latency_ns: int) -> None:
@@ -135,14 +140,14 @@ class LatencyWindow:
 
     def latencies_ns(self) -> np.ndarray:
         """The latencies in the window (a copy, in no particular order)."""
-        return np.array(self._latency[: len(self)], dtype=np.int64)
+        return np.frombuffer(self._latency, dtype=np.int64, count=len(self)).copy()
 
     def percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0, 100.0)) -> tuple[float, ...]:
         """Percentiles of the window's latencies in milliseconds (NaN when empty)."""
         n = len(self)
         if n == 0:
             return tuple(float("nan") for _ in qs)
-        values = np.percentile(np.array(self._latency[:n], dtype=np.int64), qs) / 1e6
+        values = np.percentile(np.frombuffer(self._latency, dtype=np.int64, count=n), qs) / 1e6
         return tuple(float(v) for v in values)
 
     def rate_hz(self) -> float:
@@ -150,8 +155,8 @@ class LatencyWindow:
         n = len(self)
         if n < 2:
             return 0.0
-        times = self._times[:n]
-        span = max(times) - min(times)
+        times = np.frombuffer(self._times, dtype=np.int64, count=n)
+        span = int(times.max()) - int(times.min())
         return (n - 1) / (span / 1e9) if span > 0 else 0.0
 
 
