@@ -3,7 +3,6 @@
 A service is a short loop around library code::
 
     from shared import keys, messages
-from shared.realtime import HINT, request_fifo
     from shared.service import QueuePolicy, Service, service_main
 
     def run(svc: Service, args) -> None:
@@ -27,6 +26,7 @@ the Zenoh session (a process that exits with an open session was seen to hang he
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import signal
@@ -243,6 +243,11 @@ class Service:
         """:meth:`ready`, then run ``loop()`` (it should return once :attr:`stopping` is set) or, with no
         loop, wait for SIGINT/SIGTERM.  Returns the exit code, 0."""
         self.ready()
+        # Everything built so far (imported modules, the model, the physics) lives as long as the
+        # service: keep it out of the cyclic collector's full passes, which walked ~94,000 such
+        # objects in 16-22 ms here, a stall of ten samples on the real-time path.  Here, not in
+        # ready(): a process that hosts services of its own (a test) keeps its collector whole.
+        gc.freeze()
         if loop is not None:
             loop()
         else:
