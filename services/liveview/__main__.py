@@ -150,7 +150,7 @@ def run(svc: Service, args: argparse.Namespace) -> int:
                 active[name] = svc.subscribe(key, kind, None, policy=ring, capacity=size)
                 changed = True
             elif not wanted and name in active:
-                active.pop(name).close(0.0)
+                svc.unsubscribe(active.pop(name))
                 changed = True
         if changed:
             svc.stats.set("watched_streams", float(len(active)))

@@ -1,11 +1,12 @@
 """``python -m services.preprocessing`` / ``neurogaze preprocessing``.
 
-Subscribes to the raw sample streams and their StreamInfo, and to model announcements; for every EEG
-(or, for an EMG model, EMG) sample publishes one :class:`Features` message with u_k (eq. 7), y_k
-(eq. 8) when the tracker sample of the same index is at hand, and the model version.  Nothing is
-computed before a model is announced (samples are counted as ``waiting_for_model``).  One FIFO worker
-handles the signal stream, so samples keep their order; announcements are parsed on their own worker
-and take effect between two samples.
+Subscribes to the raw sample stream the model in use reads (EEG until a model says otherwise; EMG
+for an EMG model), the tracker, the StreamInfo of both signals and model announcements; for every
+sample of that stream publishes one :class:`Features` message with u_k (eq. 7), y_k (eq. 8) when the
+tracker sample of the same index is at hand, and the model version.  Nothing is computed before a
+model is announced (samples are counted as ``waiting_for_model``).  Samples are handled on Zenoh's
+receiving thread, in order; announcements are parsed on their own worker and take effect between
+two samples (a model of the other stream from the first sample after its subscription is in place).
 """
 
 from __future__ import annotations
@@ -64,6 +65,7 @@ def run(svc: Service, _args: Any) -> int:
                 svc.log.error("model does not fit the stream", extra={"model": version, "reason": str(exc)})
                 return
             svc.stats.model_version = version
+        listen_to(model.config.inputs)
         svc.log.info("model in use", extra={"model": version, "inputs": model.config.inputs,
                                             "channels": model.selected_channels, "components": model.pca.n_components})
 
@@ -93,6 +95,23 @@ def run(svc: Service, _args: Any) -> int:
                     out.put(f)
         return handler
 
+    signal_keys = {"eeg": (keys.eeg_raw(site), messages.EegBlock), "emg": (keys.emg_raw(site), messages.EmgBlock)}
+    listening: dict[str, Any] = {}
+    listen_lock = threading.Lock()
+
+    def listen_to(kind: str) -> None:
+        # Only the input stream of the model in use: the other would be received, decoded and
+        # counted for nothing, 500 messages a second.  Outside ``lock``: undeclaring may wait for a
+        # delivery in progress, and the handler takes ``lock``.
+        with listen_lock:
+            if kind in listening:
+                return
+            for other in list(listening):
+                svc.unsubscribe(listening.pop(other))
+            key, cls = signal_keys[kind]
+            listening[kind] = svc.subscribe(key, cls, on_signal(kind), policy=QueuePolicy.INLINE)  # no thread hop
+        svc.log.info("listening", extra={"stream": kind, "key": key})
+
     def on_tracker(msg: Any) -> None:
         block = messages.block_array(msg)
         with lock:
@@ -103,8 +122,7 @@ def run(svc: Service, _args: Any) -> int:
     svc.subscribe(keys.stream_info(site, "emg"), messages.StreamInfo, on_info)
     svc.subscribe(keys.model_announce(site), messages.ModelAnnouncement, on_announce)
     svc.subscribe(keys.tracker_raw(site), messages.TrackerBlock, on_tracker, policy=QueuePolicy.INLINE)  # a short handler: no thread hop
-    svc.subscribe(keys.eeg_raw(site), messages.EegBlock, on_signal("eeg"), policy=QueuePolicy.INLINE)  # the real-time path: no thread hop
-    svc.subscribe(keys.emg_raw(site), messages.EmgBlock, on_signal("emg"), policy=QueuePolicy.INLINE)
+    listen_to("eeg")  # the real-time path; until a model says otherwise
     # A service (re)started mid-session asks for the model in use instead of waiting for the next one.
     return svc.run(lambda: (follow_current_model(svc, on_announce, lambda: state.model is not None), svc.stopping.wait()))
 

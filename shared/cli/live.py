@@ -493,8 +493,9 @@ def _recorded(svc: Any, session_id: str, timeout: float) -> dict:
 def _up_summary(report: dict) -> dict:
     """The JSON object of ``up``: services, per-stream counts, latency, metrics."""
     services = report["services"]
+    signal = f"{report.get('session', {}).get('inputs', 'eeg')}/raw"  # the stream preprocessing decodes
     pairs = {
-        "eeg/raw": ("acquisition", "preprocessing"),
+        signal: ("acquisition", "preprocessing"),
         "tracker/raw": ("acquisition", "preprocessing"),
         "features": ("preprocessing", "decoder"),
         "decoder/position": ("decoder", "controller"),
@@ -515,7 +516,7 @@ def _up_summary(report: dict) -> dict:
     # Where the time goes, hop by hop along the real-time path: acquisition stamp -> receipt at each
     # service, the last hop alone (publisher's send -> receipt) and the service's own handler.
     hops = {}
-    for stream, at in (("eeg/raw", "preprocessing"), ("features", "decoder"), ("decoder/position", "controller"),
+    for stream, at in ((signal, "preprocessing"), ("features", "decoder"), ("decoder/position", "controller"),
                        ("robot/command", "simulator")):
         got = services.get(at, {}).get("streams", {}).get(f"{stream} (in)", {})
         if got:

@@ -338,6 +338,16 @@ class Service:
         self._subscriptions.append(sub)
         return sub
 
+    def unsubscribe(self, sub: Subscription, timeout: float = 0.0) -> bool:
+        """Undeclare ``sub`` (its stats stay in health); True if its worker stopped within ``timeout``.
+
+        Not from ``sub``'s own handler, and not while holding a lock that handler takes: undeclaring
+        may wait for a delivery in progress.
+        """
+        if sub in self._subscriptions:
+            self._subscriptions.remove(sub)
+        return sub.close(timeout)
+
     # --- health -------------------------------------------------------------------------------------
 
     def health(self) -> Any:

@@ -76,6 +76,28 @@ def test_up_runs_a_whole_session(tmp_path):
     assert rec["evaluations"]["x"]["cc"] == pytest.approx(test["cc"]["x"])
 
 
+def test_up_emg_baseline_runs_the_chain_on_the_emg_stream(tmp_path):
+    # The EMG linear-envelope baseline of Table I, live: preprocessing moves its subscription from the
+    # EEG stream to the EMG stream when the EMG model is announced, and the chain decodes it.
+    r = subprocess.run(
+        [NEUROGAZE, "up", "--inputs", "emg", "--calibration-seconds", "30", "--test-seconds", "10", "--json",
+         "--timeout", "60", "--keep-logs", str(tmp_path), "--lake", str(tmp_path / "lake"),
+         "--realtime-priority", "0"],
+        capture_output=True, text=True, timeout=240,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert "eeg/raw" not in out["streams"] and list(out["latency_ms"]["hops"])[0] == "emg/raw", out["streams"]
+    for stream in ("emg/raw", "features", "decoder/position"):
+        s = out["streams"][stream]
+        assert s["lost"] == 0 and s["received"] > 0, (stream, s)
+    test = out["session"]["test"]
+    assert test["samples"] == 10 * 500 and test["missing"] == 0, test
+    assert np.mean([test["cc"][ax] for ax in "xyz"]) > 0.25 and max(test["rmse_cm"].values()) < 25.0, test
+    events = [json.loads(line) for line in (tmp_path / "preprocessing.log").read_text().splitlines()]
+    assert [e["stream"] for e in events if e["event"] == "listening"] == ["eeg", "emg"]
+
+
 class _Bus:
     """A router and services started for one test; stopped (SIGTERM) at the end."""
 
