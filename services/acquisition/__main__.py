@@ -184,9 +184,12 @@ def run(svc: Service, _args: Any) -> int:
                         queues[kind].popleft()
                         cursor[kind] = 0
                         cond.notify_all()  # a reader may be waiting for room
+                pub = data_pubs[kind]
+                if not pub.wanted:  # e.g. EMG while the model decodes EEG and no recorder runs
+                    continue
                 msg = messages.sample_block(_KINDS[kind], rows[start:stop], sample_index=origin + index,
                                             acq_time_ns=time.time_ns(), session_id=session["id"])
-                data_pubs[kind].put(msg)
+                pub.put(msg)
 
     readers = [threading.Thread(target=read, args=(k,), name=f"acquire {k}", daemon=True) for k in order]
     sender = threading.Thread(target=send, name="acquire send", daemon=True)

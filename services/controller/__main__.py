@@ -88,10 +88,11 @@ def run(svc: Service, _args: Any) -> int:
             return
         target = workspace.to_robot(z)
         with lock:
-            t = messages.RobotTarget(x_m=float(target[0]), y_m=float(target[1]), z_m=float(target[2]))
-            t.header.sample_index, t.header.acq_time_ns = msg.header.sample_index, msg.header.acq_time_ns
-            t.header.session_id = msg.header.session_id
-            target_pub.put(t)
+            if target_pub.wanted:  # read by the recorder and the live view only
+                t = messages.RobotTarget(x_m=float(target[0]), y_m=float(target[1]), z_m=float(target[2]))
+                t.header.sample_index, t.header.acq_time_ns = msg.header.sample_index, msg.header.acq_time_ns
+                t.header.session_id = msg.header.session_id
+                target_pub.put(t)
             command(target, msg.header)
             last_target.update(t=time.monotonic(), index=msg.header.sample_index)
 

@@ -68,10 +68,12 @@ def run(svc: Service, _args: Any) -> int:
                 stopped_for_timeout = False
             state = sim.step(cmd)
             now = time.time_ns()
-            ee = messages.EndEffectorState(x_m=float(state.end_effector[0]), y_m=float(state.end_effector[1]),
-                                           z_m=float(state.end_effector[2]), qw=1.0, sim_time_ns=int(state.time * 1e9))
-            ee.header.sample_index, ee.header.acq_time_ns = k, now
-            ee_pub.put(ee)
+            if ee_pub.wanted:  # read by the recorder and the live view only
+                ee = messages.EndEffectorState(x_m=float(state.end_effector[0]), y_m=float(state.end_effector[1]),
+                                               z_m=float(state.end_effector[2]), qw=1.0,
+                                               sim_time_ns=int(state.time * 1e9))
+                ee.header.sample_index, ee.header.acq_time_ns = k, now
+                ee_pub.put(ee)
             js = messages.JointState(sim_time_ns=int(state.time * 1e9))
             js.position_rad.extend(state.q.tolist())
             js.velocity_rad_s.extend(state.qdot.tolist())

@@ -209,6 +209,8 @@ class Publisher:
         self._count_samples = _samples_counter(self.kind)
         self._seq = 0
         self._lock = threading.Lock()
+        self._wanted = True
+        self._wanted_listener: Any = None
         try:
             if lossless:
                 self._pub = session.declare_publisher(
@@ -252,6 +254,20 @@ class Publisher:
         """Whether any subscriber matches this publisher's key right now."""
         return bool(self._pub.matching_status.matching)
 
+    @property
+    def wanted(self) -> bool:
+        """Whether a subscriber matches right now, kept current by Zenoh's matching notifications
+        (after the first call, a read is an attribute load).  For streams that only a recorder or
+        a display reads: skip building a message nobody would receive."""
+        if self._wanted_listener is None and self._pub is not None:
+            def on_status(status: Any) -> None:
+                self._wanted = bool(status.matching)
+
+            self._wanted_listener = self._pub.declare_matching_listener(on_status)
+            # After declaring, so that no change falls between the reading and the listener.
+            self._wanted = self.has_subscribers()
+        return self._wanted
+
     def wait_for_subscribers(self, timeout: float) -> bool:
         """Wait (on Zenoh's matching notification, not by polling) until a subscriber matches.
 
@@ -273,6 +289,12 @@ class Publisher:
 
     def close(self) -> None:
         """Undeclare the publisher (idempotent)."""
+        listener, self._wanted_listener = self._wanted_listener, None
+        if listener is not None:
+            try:
+                listener.undeclare()
+            except Exception:  # gone with the session
+                pass
         pub, self._pub = self._pub, None
         if pub is not None:
             try:
