@@ -105,7 +105,7 @@ def run(svc: Service, _args: Any) -> int:
     svc.subscribe(keys.model_announce(site), messages.ModelAnnouncement, on_announce)
     svc.subscribe(keys.features(site), messages.Features, on_features, policy=QueuePolicy.INLINE)  # the real-time path: no thread hop
     # A service (re)started mid-session asks for the model in use instead of waiting for the next one.
-    return svc.run(lambda: (follow_current_model(svc, on_announce, lambda: bool(decoders)), svc.stopping.wait()))
+    return svc.run(lambda: (follow_current_model(svc, on_announce, lambda: bool(decoders)), svc.wait_stopped()))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -124,7 +124,7 @@ def run(svc: Service, _args: Any) -> int:
     svc.subscribe(keys.tracker_raw(site), messages.TrackerBlock, on_tracker, policy=QueuePolicy.INLINE)  # a short handler: no thread hop
     listen_to("eeg")  # the real-time path; until a model says otherwise
     # A service (re)started mid-session asks for the model in use instead of waiting for the next one.
-    return svc.run(lambda: (follow_current_model(svc, on_announce, lambda: state.model is not None), svc.stopping.wait()))
+    return svc.run(lambda: (follow_current_model(svc, on_announce, lambda: state.model is not None), svc.wait_stopped()))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -251,9 +251,17 @@ class Service:
         if loop is not None:
             loop()
         else:
-            while not self.stopping.wait(3600.0):
-                pass
+            self.wait_stopped()
         return 0
+
+    def wait_stopped(self) -> None:
+        """Block until :attr:`stopping` is set, in half-second slices.  Python runs a signal's handler
+        in the main thread, but the kernel may deliver the signal to any thread (one of Zenoh's),
+        and then a main thread asleep in one long wait does not run it until the wait ends.  The
+        likely cause of a router that logged no ``signal`` and ignored SIGTERM for the 20 s it was
+        given, in 3 of 9 benchmark runs."""
+        while not self.stopping.wait(0.5):
+            pass
 
     def close(self) -> None:
         """Undeclare the token, publishers and subscribers (FIFO workers drain), close the session."""
