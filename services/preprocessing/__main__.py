@@ -29,7 +29,6 @@ def run(svc: Service, _args: Any) -> int:
     site = svc.site
     state = LivePreprocessor()
     lock = threading.Lock()  # model and stream changes vs. the sample worker
-    pending: dict[str, Any] = {}
     out = svc.publisher(keys.features(site), messages.Features)
     infos: dict[str, list[str]] = {}
 

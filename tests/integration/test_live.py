@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-import zenoh
 
 from shared import keys, messages
 from shared.live.models import announcement
@@ -130,7 +127,7 @@ class _Bus:
 def _models():
     """Two different models of the same channels, fitted offline on generated recordings."""
     from tests.recordings import make_recording
-    from shared.dsp import EEG_RATE, Resampler, interpolate_positions
+    from shared.dsp import interpolate_positions
 
     recs = []
     for seed in (1, 2, 3):
