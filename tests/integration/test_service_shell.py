@@ -296,3 +296,32 @@ def test_ring_keeps_the_newest_and_counts_what_it_dropped():
     assert snap.messages < 200  # the ring dropped some ...
     assert snap.messages + snap.lost == 200 - seen[0]  # ... and every drop is a counted gap
     assert snap.policy == "ring"
+
+
+def _until(predicate, timeout: float) -> bool:
+    """Poll ``predicate`` (updated by a Zenoh callback thread) until true, at most ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        threading.Event().wait(0.01)
+    return True
+
+
+def test_publisher_wanted_follows_subscribers_coming_and_going():
+    port = free_port()
+    a = open_session(ZenohSettings(mode="peer", listen=(f"tcp/127.0.0.1:{port}",)))
+    b = peer_session(port)
+    try:
+        pub = Publisher(a, "neurogaze/lab1/robot/ee_state", messages.EndEffectorState)
+        assert pub.wanted is False  # nobody subscribes yet: a message would be built for nobody
+        sub = b.declare_subscriber("neurogaze/lab1/robot/**", lambda _sample: None)
+        assert pub.wait_for_subscribers(10)  # Zenoh's own notification, awaited
+        assert _until(lambda: pub.wanted, 5.0)
+        sub.undeclare()
+        assert _until(lambda: not pub.wanted, 10.0)
+        pub.close()
+        assert pub.wanted is False  # closed: no listener left, the last state stays
+    finally:
+        b.close()
+        a.close()
