@@ -23,10 +23,10 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from shared.realtime import leave_fifo
+from shared.realtime import leave_fifo, request_realtime_priority
 from shared.robot.controller import ArmController, eq25_reference
 from shared.robot.model import Kinematics, load_joint_limits
-from shared.robot.simulator import Simulator, request_realtime_priority
+from shared.robot.simulator import Simulator
 from shared.robot.tracking import run_closed_loop
 
 

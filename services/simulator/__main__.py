@@ -23,7 +23,8 @@ NAME = "simulator"
 
 
 def run(svc: Service, _args: Any) -> int:
-    from shared.robot.simulator import RealTimePacer, Simulator, request_realtime_priority
+    from shared.realtime import request_realtime_priority
+    from shared.robot.simulator import RealTimePacer, Simulator
 
     site = svc.site
     cfg = svc.config.section("simulator")

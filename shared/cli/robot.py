@@ -78,7 +78,8 @@ def _track(args: argparse.Namespace) -> int:
     _check_output(args.video, "--video", (".gif", ".png", ".apng"))
 
     # Imported here so that `neurogaze --help` does not load MuJoCo and Pinocchio.
-    from shared.robot.simulator import Simulator, request_realtime_priority, save_animation, save_png
+    from shared.realtime import request_realtime_priority
+    from shared.robot.simulator import Simulator, save_animation, save_png
     from shared.robot.tracking import run_closed_loop
     import numpy as np
 

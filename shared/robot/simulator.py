@@ -31,14 +31,12 @@ from typing import Iterable, Sequence
 import mujoco
 import numpy as np
 
-from shared.realtime import request_realtime_priority  # re-exported: the simulator's loop asks for it
 from shared.robot.model import END_EFFECTOR, load_home_configuration, load_mujoco_model
 
 __all__ = [
     "RealTimePacer",
     "RobotState",
     "Simulator",
-    "request_realtime_priority",
     "save_animation",
     "save_png",
 ]

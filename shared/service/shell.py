@@ -259,7 +259,7 @@ class Service:
         in the main thread, but the kernel may deliver the signal to any thread (one of Zenoh's),
         and then a main thread asleep in one long wait does not run it until the wait ends.  The
         likely cause of a router that logged no ``signal`` and ignored SIGTERM for the 20 s it was
-        given, in 3 of 9 benchmark runs."""
+        given, in 4 of 10 benchmark runs of the code that waited 3600 s at a time."""
         while not self.stopping.wait(0.5):
             pass
 

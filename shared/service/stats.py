@@ -138,10 +138,6 @@ class LatencyWindow:
     def __len__(self) -> int:
         return min(self._count, self.capacity)
 
-    def latencies_ns(self) -> np.ndarray:
-        """The latencies in the window (a copy, in no particular order)."""
-        return np.frombuffer(self._latency, dtype=np.int64, count=len(self)).copy()
-
     def percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0, 100.0)) -> tuple[float, ...]:
         """Percentiles of the window's latencies in milliseconds (NaN when empty)."""
         n = len(self)
