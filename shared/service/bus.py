@@ -19,10 +19,18 @@ Every subscriber states what happens when its consumer falls behind (:class:`Que
   latency and CPU, but a slow handler stalls every delivery of that session, and a handler must not
   wait for a reply from the bus (a query), which that very thread would have to read.  For short
   handlers, and for the real-time path whose handler ends in a blocking put.
+
+  Zenoh's threads are not Python's: each callback enters Python through ``PyGILState_Ensure``, and
+  a thread that holds no Python thread state gets a new one, which ``PyGILState_Release`` destroys
+  when the callback returns, with the 16 KiB frame stack it mapped (``mmap`` and ``munmap``, page
+  faults, a TLB shoot-down).  Measured in the live controller: 8,000 page faults a second, every
+  one in ``_PyThreadState_BumpFramePointerSlow`` on Zenoh's ``rx`` thread.  So the first inline
+  callback on a thread keeps its thread state for good (:func:`_keep_thread_state`).
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import os
@@ -51,6 +59,22 @@ __all__ = [
 ]
 
 _MODES = ("router", "peer", "client")
+_kept = threading.local()  # per Python thread state: is it kept alive between callbacks?
+
+
+def _keep_thread_state() -> None:
+    """Keep the calling thread's Python thread state (and its frame stack) alive after this callback.
+
+    One more ``PyGILState_Ensure``, never released: the thread's count of holders stays above zero,
+    so the ``PyGILState_Release`` that ends each callback only releases the GIL.  For threads that
+    Zenoh owns, which run for the session's life; a thread that already keeps its state (a Python
+    thread) only gets its count raised, which is harmless.
+    """
+    if not getattr(_kept, "kept", False):
+        ctypes.pythonapi.PyGILState_Ensure()
+        _kept.kept = True
+
+
 _MULTICAST = ("auto", "on", "off")
 
 
@@ -427,6 +451,8 @@ class Subscription:
 
     def _on_inline(self, sample: Any) -> None:
         now = time.time_ns()
+        if not getattr(_kept, "kept", False):
+            _keep_thread_state()
         msg = self._accept(sample, now)
         if msg is not None:
             self._call(msg, now)

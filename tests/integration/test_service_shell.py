@@ -325,3 +325,44 @@ def test_publisher_wanted_follows_subscribers_coming_and_going():
     finally:
         b.close()
         a.close()
+
+
+def test_inline_handlers_keep_their_thread_state_between_messages():
+    """Zenoh's threads enter Python once, not once per message (``bus._keep_thread_state``): a
+    thread-local value set by one callback is still there in the next callback on that thread,
+    which a thread state created and destroyed around each callback would have lost."""
+    from shared.service import QueuePolicy, Subscription
+
+    port = free_port()
+    a = open_session(ZenohSettings(mode="peer", listen=(f"tcp/127.0.0.1:{port}",)))
+    b = peer_session(port)
+    local = threading.local()
+    seen: list[tuple[int, int | None]] = []
+    done = threading.Event()
+    n = 60
+
+    def handler(msg: Any) -> None:
+        seen.append((threading.get_native_id(), getattr(local, "seq", None)))
+        local.seq = msg.header.seq
+        if msg.header.seq == n - 1:
+            done.set()
+
+    key = "neurogaze/lab1/robot/target"
+    sub = Subscription(b, key, messages.RobotTarget, handler, policy=QueuePolicy.INLINE)
+    try:
+        pub = Publisher(a, key, messages.RobotTarget)
+        assert pub.wait_for_subscribers(10)
+        for k in range(n):
+            pub.put(messages.RobotTarget(x_m=k * 0.001))
+        assert done.wait(20), f"only {len(seen)} of {n} messages arrived"
+    finally:
+        sub.close()
+        b.close()
+        a.close()
+    assert len(seen) == n
+    assert threading.get_native_id() not in {tid for tid, _ in seen}  # Zenoh's threads, not this one
+    first_on_thread = {}
+    for i, (tid, _) in enumerate(seen):
+        first_on_thread.setdefault(tid, i)
+    later = [mark for i, (tid, mark) in enumerate(seen) if i != first_on_thread[tid]]
+    assert later and all(mark is not None for mark in later), seen
