@@ -294,10 +294,16 @@ def main(argv: list[str] | None = None) -> int:
     total_lost = 0
     for key, pub, sub in (("eeg/raw", "acquisition", "preprocessing"), ("tracker/raw", "acquisition", "preprocessing"),
                           ("features", "preprocessing", "decoder"), ("decoder/position", "decoder", "controller"),
-                          ("robot/command", "controller", "simulator"), ("robot/joint_state", "simulator", "controller")):
+                          ("robot/command", "controller", "simulator")):
         sent, got = _stream(h, pub, key, "out"), _stream(h, sub, key, "in")
         total_lost += got.lost
         print(f"  {key:<18} sent {sent.messages:>8}  received {got.messages:>8}  lost {got.lost}  malformed {got.malformed}")
+    # Newest-only at the controller (a ring of one, read at each command): what a newer state
+    # replaced is superseded by design; anything lost would still count.
+    sent, got = _stream(h, "simulator", "robot/joint_state", "out"), _stream(h, "controller", "robot/joint_state", "in")
+    total_lost += got.lost
+    print(f"  {'robot/joint_state':<18} sent {sent.messages:>8}  read     {got.messages:>8}  superseded {got.superseded}"
+          f"  lost {got.lost}  malformed {got.malformed}   (newest only, read at each command)")
     test = r["session"]["test"]
     trials = r["session"]["calibration"]["trials"]
     missing = test["missing"] + sum(t["missing"] for t in trials)

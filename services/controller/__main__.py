@@ -10,13 +10,16 @@ stop: the controller's watchdog then brings the arm to a smooth stop after ``wat
 ``{"estop": true}`` on ``session/events`` latches the emergency stop (``{"estop": false}`` releases it).
 A position older than ``max_position_age_s`` (from its acquisition stamp) is dropped and counted, not
 commanded: after a network cut the positions queued meanwhile arrive in a burst, seconds old.
-Joint states are kept newest-only (the inline handler keeps the last): an old state is worth nothing
-to a controller.
+Joint states are newest-only: they wait in a Zenoh ring of one, and each command reads the newest
+(an old state is worth nothing to a controller).  So no Python runs per joint state, only per command
+(500 callbacks a second fewer on the controller's receiving thread), and a state replaced before it
+was read is counted as ``superseded`` in health, not as lost.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 import time
@@ -47,12 +50,17 @@ def run(svc: Service, _args: Any) -> int:
     stale = {"n": 0}
     lock = threading.Lock()
     joint: dict[str, Any] = {"q": None, "qdot": None}
+    joint_sub: Any = None  # set below, before any command can run
     last_target = {"t": 0.0, "index": 0, "session": ""}
     # Not express: the target rides in one batch with the command published right after it.
     target_pub = svc.publisher(keys.robot_target(site), messages.RobotTarget, express=False)
     command_pub = svc.publisher(keys.robot_command(site), messages.JointCommand)
 
-    def command(target: np.ndarray | None, header: Any | None) -> None:
+    def command(target: tuple[float, float, float] | None, header: Any | None) -> None:
+        state = joint_sub.latest()  # the newest joint state since the last command, if any
+        if state is not None:
+            joint["q"] = np.fromiter(state.position_rad, dtype=np.float64)
+            joint["qdot"] = np.fromiter(state.velocity_rad_s, dtype=np.float64)
         q, qdot = joint["q"], joint["qdot"]
         if q is None:
             svc.stats.count("no_joint_state")
@@ -82,23 +90,19 @@ def run(svc: Service, _args: Any) -> int:
                                                                      "sample_index": msg.header.sample_index,
                                                                      "stale_total": stale["n"]})
                 return
-        z = np.array([msg.x_m, msg.y_m, msg.z_m])
-        if not np.all(np.isfinite(z)):
+        x, y, z = msg.x_m, msg.y_m, msg.z_m
+        if not math.isfinite(x + y + z):  # finite only if every coordinate is
             svc.stats.count("non_finite_positions")
             return
-        target = workspace.to_robot(z)
+        target = workspace.to_robot_point(x, y, z)
         with lock:
             if target_pub.wanted:  # read by the recorder and the live view only
-                t = messages.RobotTarget(x_m=float(target[0]), y_m=float(target[1]), z_m=float(target[2]))
+                t = messages.RobotTarget(x_m=target[0], y_m=target[1], z_m=target[2])
                 t.header.sample_index, t.header.acq_time_ns = msg.header.sample_index, msg.header.acq_time_ns
                 t.header.session_id = msg.header.session_id
                 target_pub.put(t)
             command(target, msg.header)
             last_target.update(t=time.monotonic(), index=msg.header.sample_index)
-
-    def on_joint_state(msg: Any) -> None:
-        joint["q"] = np.fromiter(msg.position_rad, dtype=np.float64)
-        joint["qdot"] = np.fromiter(msg.velocity_rad_s, dtype=np.float64)
 
     def on_event(msg: Any) -> None:
         if msg.kind != messages.EventKind.MARKER or not msg.detail_json:
@@ -115,8 +119,9 @@ def run(svc: Service, _args: Any) -> int:
                     controller.release_emergency_stop()
             svc.log.warning("emergency stop", extra={"latched": bool(detail["estop"])})
 
-    # Inline: the handler only keeps the newest state (a thread hop per state cost more than it).
-    svc.subscribe(keys.robot_joint_state(site), messages.JointState, on_joint_state, policy=QueuePolicy.INLINE)
+    # No handler: Zenoh keeps the newest state in the ring; command() reads it under ``lock``.
+    joint_sub = svc.subscribe(keys.robot_joint_state(site), messages.JointState, None,
+                              policy=QueuePolicy.RING, capacity=1)
     svc.subscribe(keys.decoder_position(site), messages.DecodedPosition, on_position, policy=QueuePolicy.INLINE)  # the real-time path: no thread hop
     svc.subscribe(keys.session_events(site), messages.SessionEvent, on_event)
     period = float(controller.config.period)

@@ -335,7 +335,7 @@ def _health_summary(svc: Any, names: list[str]) -> dict:
         out[name] = {
             "pid": h.pid, "host": h.host, "model_version": h.model_version,
             "streams": {s.key.split("/", 2)[-1] + (" (in)" if s.direction == 2 else " (out)"): {
-                "messages": s.messages, "lost": s.lost, "malformed": s.malformed,
+                "messages": s.messages, "lost": s.lost, "superseded": s.superseded, "malformed": s.malformed,
                 "latency_p50_ms": round(s.latency_p50_ms, 3), "latency_p99_ms": round(s.latency_p99_ms, 3),
                 "acq_latency_p50_ms": round(s.acq_latency_p50_ms, 3), "acq_latency_p99_ms": round(s.acq_latency_p99_ms, 3),
                 "handler_p50_ms": round(s.handler_p50_ms, 3), "handler_p99_ms": round(s.handler_p99_ms, 3),

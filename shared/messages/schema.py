@@ -311,6 +311,9 @@ MESSAGES: tuple[MessageSpec, ...] = (
             _f("handler_p50_ms", "double", 19,
                "Receipt here to the end of this service's handler (with what it published), median."),
             _f("handler_p99_ms", "double", 20, "Receipt here to the end of the handler, 99th percentile."),
+            _f("superseded", "uint64", 21,
+               "Messages a newer one replaced in a newest-only (ring) queue before they were read: "
+               "gaps by design, counted here instead of in lost."),
         ),
     ),
     MessageSpec(

@@ -28,6 +28,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 from shared.robot.model import Kinematics, load_home_configuration
@@ -94,6 +96,10 @@ class WorkspaceMap:
             raise ValueError(
                 f"reach shell: expected 0 <= min_radius < max_radius, got {self.min_radius!r}, {self.max_radius!r}"
             )
+        # Plain-float copies for to_robot_point.
+        object.__setattr__(self, "_offset", tuple(self.offset.tolist()))
+        object.__setattr__(self, "_bounds", (tuple(self.lower.tolist()), tuple(self.upper.tolist()),
+                                             tuple(self.shoulder.tolist())))
 
     @classmethod
     def from_arm_lengths(
@@ -170,6 +176,23 @@ class WorkspaceMap:
         if p.shape[-1:] != (3,) or p.ndim > 2:
             raise ValueError(f"position: expected shape (3,) or (n, 3) in metres, got {p.shape}")
         return self.clip(self.scale * p + self.offset)
+
+    def to_robot_point(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """:meth:`to_robot` of one position, in plain floats: the controller's per-sample path.
+
+        The same operations in the same order as the array form (so the same numbers to the last
+        bit), without the dozen numpy calls that cost ~13 us for three coordinates.
+        """
+        lo, hi, c = self._bounds
+        s, off = self.scale, self._offset
+        px = min(max(s * x + off[0], lo[0]), hi[0]) - c[0]
+        py = min(max(s * y + off[1], lo[1]), hi[1]) - c[1]
+        pz = min(max(s * z + off[2], lo[2]), hi[2]) - c[2]
+        r = math.sqrt(px * px + py * py + pz * pz)
+        if r == 0.0:  # at the shoulder: no direction, straight forward (as clip does); NaN passes on
+            return c[0] + self.min_radius, c[1], c[2]
+        radius = min(max(r, self.min_radius), self.max_radius)
+        return c[0] + px / r * radius, c[1] + py / r * radius, c[2] + pz / r * radius
 
     def to_human(self, target: np.ndarray) -> np.ndarray:
         """Inverse of the scaling and offset (no clipping): robot target(s) back to the shoulder frame."""

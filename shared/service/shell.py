@@ -79,6 +79,7 @@ def _stream_health(snap: StreamSnapshot) -> Any:
         acq_latency_p99_ms=_nan_to_zero(snap.acq_latency_p99_ms),
         handler_p50_ms=_nan_to_zero(snap.handler_p50_ms),
         handler_p99_ms=_nan_to_zero(snap.handler_p99_ms),
+        superseded=snap.superseded,
     )
 
 

@@ -180,6 +180,7 @@ class StreamSnapshot:
     acq_latency_p99_ms: float
     handler_p50_ms: float
     handler_p99_ms: float
+    superseded: int = 0
 
 
 class StreamStats:
@@ -193,7 +194,9 @@ class StreamStats:
         ``"published"`` or ``"subscribed"``.
     policy
         The queue or congestion policy in force (``"block"``, ``"drop"``, ``"fifo"``, ``"ring"``,
-        ``"inline"``), reported so a reader knows whether gaps were allowed.
+        ``"inline"``), reported so a reader knows whether gaps were allowed.  Under ``"ring"``
+        (newest only) a gap is a message that a newer one replaced before it was read: it is
+        reported as ``superseded``, and ``lost`` stays 0.
     window
         Capacity of the latency windows.
     """
@@ -266,6 +269,7 @@ class StreamStats:
             a50, a99 = self.acq.percentiles_ms((50.0, 99.0))
             h50, h99 = self.handled.percentiles_ms((50.0, 99.0))
             seq = self.sequence
+            newest_only = self.policy == "ring"
             return StreamSnapshot(
                 key=self.key,
                 message_type=self.message_type,
@@ -273,7 +277,8 @@ class StreamStats:
                 policy=self.policy,
                 messages=self.messages,
                 samples=self.samples,
-                lost=seq.lost,
+                lost=0 if newest_only else seq.lost,
+                superseded=seq.lost if newest_only else 0,
                 reordered=seq.reordered,
                 duplicates=seq.duplicates,
                 restarts=seq.restarts,

@@ -294,7 +294,8 @@ def test_ring_keeps_the_newest_and_counts_what_it_dropped():
         snap = sub.stats.snapshot()
     assert seen[-1] == 199 and seen == sorted(seen)
     assert snap.messages < 200  # the ring dropped some ...
-    assert snap.messages + snap.lost == 200 - seen[0]  # ... and every drop is a counted gap
+    assert snap.messages + snap.superseded == 200 - seen[0]  # ... and every drop is a counted gap,
+    assert snap.lost == 0  # superseded by a newer message by design, not lost
     assert snap.policy == "ring"
 
 

@@ -98,3 +98,19 @@ def test_bad_maps_are_refused(kin):
     wm = WorkspaceMap.from_arm_lengths(kinematics=kin)
     with pytest.raises(ValueError, match=r"shape \(3,\) or \(n, 3\)"):
         wm.to_robot([0.1, 0.2])
+
+
+def test_the_per_sample_form_gives_the_array_form_to_the_last_bit(wmap):
+    """The controller maps each decoded sample with ``to_robot_point``; offline code maps arrays."""
+    rng = np.random.default_rng(11)
+    human = np.vstack([
+        rng.uniform(-1.5, 1.5, size=(3000, 3)),  # outside the box and the shell, on every side
+        rng.normal(NOMINAL_HAND_POSITION, 0.05, size=(500, 3)),  # inside both
+        wmap.to_human(wmap.shoulder)[np.newaxis, :],  # onto the shoulder itself: no direction
+    ])
+    batch = wmap.to_robot(human)
+    points = np.array([wmap.to_robot_point(*p) for p in human.tolist()])
+    np.testing.assert_array_equal(points, batch)
+    assert all(type(v) is float for v in wmap.to_robot_point(0.1, 0.2, 0.3))
+    assert np.isnan(wmap.to_robot_point(float("nan"), 0.0, 0.0)).all()  # as the array form: NaN stays NaN
+    assert np.isnan(wmap.to_robot(np.array([np.nan, 0.0, 0.0]))).all()
