@@ -440,7 +440,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
     print(f"latency, EEG sample leaving acquisition -> joint command at the simulator: "
           f"p50 {summary['latency_ms']['p50']:.2f} ms, p99 {summary['latency_ms']['p99']:.2f} ms")
     for stream, s in summary["streams"].items():
-        tail = f"lost {s['lost']}"
+        tail = f"lost {s['lost']}" + (f"  superseded {s['superseded']} (newest only)" if "superseded" in s else "")
         print(f"  {stream:<22} sent {s['sent']:>7}  received {s['received']:>7}  {tail}")
     rec = summary.get("recording")
     if rec and rec.get("indexed"):
@@ -508,9 +508,12 @@ def _up_summary(report: dict) -> dict:
         got = services.get(sub, {}).get("streams", {}).get(f"{stream} (in)", {})
         if sent or got:
             entry = {"sent": sent.get("messages", 0), "received": got.get("messages", 0)}
-            # Every stream of the chain is reliable + block and every consumer sees every message (the
-            # robot's consumers keep the newest inline), so a gap is a loss.
+            # Every stream of the chain is reliable + block, so a gap is a loss, except where the
+            # consumer keeps the newest only (the controller's joint states, a ring of one): there a
+            # state that a newer one replaced before it was read is superseded, by design.
             entry["lost"] = got.get("lost", 0)
+            if got.get("superseded"):
+                entry["superseded"] = got["superseded"]
             streams[stream] = entry
     cmd = services.get("simulator", {}).get("streams", {}).get("robot/command (in)", {})
     # Where the time goes, hop by hop along the real-time path: acquisition stamp -> receipt at each
