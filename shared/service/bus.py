@@ -59,6 +59,7 @@ __all__ = [
 ]
 
 _MODES = ("router", "peer", "client")
+_MULTICAST = ("auto", "on", "off")
 _kept = threading.local()  # per Python thread state: is it kept alive between callbacks?
 
 
@@ -73,9 +74,6 @@ def _keep_thread_state() -> None:
     if not getattr(_kept, "kept", False):
         ctypes.pythonapi.PyGILState_Ensure()
         _kept.kept = True
-
-
-_MULTICAST = ("auto", "on", "off")
 
 
 class BusError(RuntimeError):
@@ -451,7 +449,7 @@ class Subscription:
 
     def _on_inline(self, sample: Any) -> None:
         now = time.time_ns()
-        if not getattr(_kept, "kept", False):
+        if not getattr(_kept, "kept", False):  # checked here too: a call per message costs more
             _keep_thread_state()
         msg = self._accept(sample, now)
         if msg is not None:
