@@ -11,8 +11,9 @@ Every subscriber states what happens when its consumer falls behind (:class:`Que
 * ``FIFO``: a bounded queue and a worker thread; when full, Zenoh's delivery waits (and, through
   BLOCK, the publisher): nothing is lost.  For the recorder, the decoder, anything that must see every
   sample.
-* ``RING``: newest only; when full, the oldest sample is dropped and shows up as a counted gap.  For
-  consumers that want the latest value, such as the controller's target.
+* ``RING``: newest only; when full, the oldest sample is dropped and counted as ``superseded`` in
+  health (not lost).  For consumers that want the latest value, such as the controller's joint
+  states.
 * ``INLINE``: the handler runs on the Zenoh thread that read the sample off the network (a
   ``zenoh.handlers.Callback`` with ``indirect=False``; zenoh-python's own default would hand every
   sample to a Python thread of its own: one more wake-up per message): no thread hop, the lowest
@@ -68,12 +69,12 @@ def _keep_thread_state() -> None:
 
     One more ``PyGILState_Ensure``, never released: the thread's count of holders stays above zero,
     so the ``PyGILState_Release`` that ends each callback only releases the GIL.  For threads that
-    Zenoh owns, which run for the session's life; a thread that already keeps its state (a Python
-    thread) only gets its count raised, which is harmless.
+    Zenoh owns, which run for the session's life.  Call it once per thread (``_kept.kept`` says
+    whether it ran); a thread that already keeps its state (a Python thread) would only get its
+    count raised, which is harmless.
     """
-    if not getattr(_kept, "kept", False):
-        ctypes.pythonapi.PyGILState_Ensure()
-        _kept.kept = True
+    ctypes.pythonapi.PyGILState_Ensure()
+    _kept.kept = True
 
 
 class BusError(RuntimeError):
@@ -449,7 +450,7 @@ class Subscription:
 
     def _on_inline(self, sample: Any) -> None:
         now = time.time_ns()
-        if not getattr(_kept, "kept", False):  # checked here too: a call per message costs more
+        if not getattr(_kept, "kept", False):
             _keep_thread_state()
         msg = self._accept(sample, now)
         if msg is not None:
