@@ -71,7 +71,7 @@ class Stack:
         py = sys.executable
         common = ["--mode", "peer", "--connect", self.endpoint, "--set", f"service.health_window={health_window}",
                   "--set", f"service.realtime_priority={realtime_priority}"]
-        self.commands = {"router": [py, "-m", "shared", "router", "--listen", self.endpoint]}
+        self.commands = {"router": [py, "-m", "services.cli", "router", "--listen", self.endpoint]}
         for name in SERVICES:
             self.commands[name] = [py, "-m", f"services.{name}", *common]
         self.view_port = free_port() if view else 0
@@ -173,7 +173,7 @@ def run_pipeline(minutes: float, calibration_s: float, view: bool, logs: Path,
     if view:
         watch_everything(stack.view_port, stop_watching)
     try:
-        cmd = [sys.executable, "-m", "shared", "session", "--mode", "peer", "--connect", stack.endpoint,
+        cmd = [sys.executable, "-m", "services.cli", "session", "--mode", "peer", "--connect", stack.endpoint,
                "--calibration-seconds", str(calibration_s), "--test-seconds", str(test_s), "--json", "--timeout", "90"]
         out_file = open(logs / "session.out", "w+")
         session = subprocess.Popen(cmd, cwd=ROOT, stdout=out_file, stderr=subprocess.PIPE, text=True,

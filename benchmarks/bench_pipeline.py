@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.recordings import write_recording  # noqa: E402
 
-from shared.cli.offline import fit_files  # noqa: E402
+from services.cli.offline import fit_files  # noqa: E402
 from shared.io.recording import load_signals  # noqa: E402
 from shared.pipeline import PositionDecoder  # noqa: E402
 

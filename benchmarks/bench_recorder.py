@@ -317,7 +317,7 @@ def bench_live(seconds: float, work: Path) -> dict[str, Any]:
             load.pubs[keys.session_events(site)].put(messages.encode(end))
 
         rec = measure_process(
-            [sys.executable, "-m", "shared", "recorder", "--lake", str(lake), "--site", site, "--listen", endpoint,
+            [sys.executable, "-m", "services.cli", "recorder", "--lake", str(lake), "--site", site, "--listen", endpoint,
              "--session-id", f"live{int(speed)}", "--subject", "B", "--set", "recorder.index=false",
              "--set", "recorder.end_grace_s=0.2"],
             lambda line: '"event": "ready"' in line, payloads, speed, endpoint, site, stop_recorder)

@@ -65,7 +65,7 @@ class Reader:
 
 def run(seconds: float, slow_us: float) -> dict[str, Any]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "shared", "router", "--listen", endpoint], cwd=ROOT,
+    router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", endpoint], cwd=ROOT,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         time.sleep(1.5)  # the readers' connect timeout is 10 s; give the router a head start

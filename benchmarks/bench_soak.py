@@ -75,12 +75,12 @@ def offline_model(tmp: Path) -> Path:
     trains = []
     for seed in (21, 22):
         folder = tmp / f"train{seed}"
-        subprocess.run([sys.executable, "-m", "shared", "simulate-subject", "--subject", "B", "--experiment", "I",
+        subprocess.run([sys.executable, "-m", "services.cli", "simulate-subject", "--subject", "B", "--experiment", "I",
                         "--seconds", "20", "--seed", str(seed), "--out", str(folder)],
                        cwd=ROOT, check=True, capture_output=True)
         trains += ["--train", str(folder / "eeg.bdf"), str(folder / "positions.csv")]
     out = tmp / "model.json"
-    subprocess.run([sys.executable, "-m", "shared", "fit", *trains, "--out", str(out)], cwd=ROOT, check=True,
+    subprocess.run([sys.executable, "-m", "services.cli", "fit", *trains, "--out", str(out)], cwd=ROOT, check=True,
                    capture_output=True)
     return out
 
@@ -129,7 +129,7 @@ class Stack:
         py = sys.executable
         for name in self.names:
             if name == "router":
-                cmd = [py, "-m", "shared", "router", "--listen", self.endpoint]
+                cmd = [py, "-m", "services.cli", "router", "--listen", self.endpoint]
                 if self.secure:
                     cmd += ["--zenoh-config", self.zenoh_files["router"]]
             else:

@@ -73,7 +73,7 @@ def run_pair(count: int, rate_hz: float, publisher: str, policy: str = "fifo", w
     port = free_port()
     router = None
     if via_router:
-        router = _spawn(["-m", "shared", "router", "--listen", f"tcp/127.0.0.1:{port}"])
+        router = _spawn(["-m", "services.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"])
         _wait_ready(router)
         sub_net = pub_net = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"]
     else:
@@ -101,7 +101,7 @@ def run_chain(count: int, rate_hz: float, relays: int, mode: str) -> dict[str, A
     peers that use it as a rendezvous and then talk directly); the final subscriber's report, whose
     acquisition latency is the whole chain's."""
     port = free_port()
-    router = _spawn(["-m", "shared", "router", "--listen", f"tcp/127.0.0.1:{port}"])
+    router = _spawn(["-m", "services.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"])
     _wait_ready(router)
     net = ["--mode", mode, "--connect", f"tcp/127.0.0.1:{port}"]
     if mode == "peer":

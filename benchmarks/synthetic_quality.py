@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.cli.offline import evaluate_files, fit_files
+from services.cli.offline import evaluate_files, fit_files
 from shared.io.edf import SignalRecording, write_signals
 from shared.io.positions import write_positions
 from shared.io.recording import align_positions, load_positions, load_signals

@@ -71,7 +71,7 @@ API (for the services, the command line, the benchmarks)
     run_closed_loop("figure8", 5.0, arm="panda")            # shared.robot.tracking, as robot track
 
 A service wiring ``--arm`` / ``[robot] arm``: validate the name against :data:`ARM_NAMES` (the
-command line keeps a copy, ``shared.cli.robot.ARM_CHOICES``, so ``--help`` loads neither library;
+command line keeps a copy, ``services.cli.robot.ARM_CHOICES``, so ``--help`` loads neither library;
 a test keeps them equal), then build every piece from the same ``get_arm(name)``.  The joint state
 and command messages carry ``arm.n_joints`` values in ``arm.joints`` order (7 on the PA-10, Panda and
 xArm7, 6 on the UR5 and Jaco, 5 on the SO-101); the controller refuses a state of the wrong length.

@@ -42,7 +42,7 @@ WITNESS_ROLE = "witness"
 
 
 def _neurogaze(*args: str) -> None:
-    r = subprocess.run([sys.executable, "-m", "shared", *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
     if r.returncode != 0:
         raise RuntimeError(f"neurogaze {' '.join(args)} failed: {r.stderr.strip()}")
 
@@ -217,7 +217,7 @@ class Lab:
 
     def start_router(self, host: str) -> Proc:
         return self.run_in(host, f"router-{host}", [
-            "-m", "shared", "router", "--name", f"router-{host}", "--config", self.role_config(host),
+            "-m", "services.cli", "router", "--name", f"router-{host}", "--config", self.role_config(host),
             "--zenoh-config", self.zenoh_config(host, "router")])
 
     def start(self, service: str, *extra: str, env: dict[str, str] | None = None) -> Proc:

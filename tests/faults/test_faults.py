@@ -84,7 +84,7 @@ def tracking(w: dict) -> bool:
 
 
 def start_session(lab: Lab, *args: str) -> Proc:
-    return lab.run_in("compute", "session", ["-m", "shared", "session", "--config", lab.role_config("compute"),
+    return lab.run_in("compute", "session", ["-m", "services.cli", "session", "--config", lab.role_config("compute"),
                                              "--zenoh-config", lab.zenoh_config("compute", "session"), "--json", *args])
 
 
@@ -176,11 +176,11 @@ def _offline_model(tmp: Path) -> Path:
     trains = []
     for seed in (11, 12):
         folder = tmp / f"train{seed}"
-        subprocess.run([sys.executable, "-m", "shared", "simulate-subject", "--subject", "B", "--experiment", "I",
+        subprocess.run([sys.executable, "-m", "services.cli", "simulate-subject", "--subject", "B", "--experiment", "I",
                         "--seconds", "20", "--seed", str(seed), "--out", str(folder)],
                        cwd=ROOT, check=True, capture_output=True, timeout=120)
         trains += ["--train", str(folder / "eeg.bdf"), str(folder / "positions.csv")]
-    subprocess.run([sys.executable, "-m", "shared", "fit", *trains, "--out", str(out)],
+    subprocess.run([sys.executable, "-m", "services.cli", "fit", *trains, "--out", str(out)],
                    cwd=ROOT, check=True, capture_output=True, timeout=120)
     return out
 
@@ -302,7 +302,7 @@ def test_each_service_killed_and_restarted_mid_session(lab, tmp_path):
     assert test["samples"] + test["missing"] == test_s * 500 and test["missing"] < test_s * 500, test
     # The killed recorder's file is recovered up to its last chunk; the restarted one's is complete.
     assert lab.procs["recorder"].stop() == 0
-    r = subprocess.run([sys.executable, "-m", "shared", "lake", "recover", "--lake", str(lake), "--json"],
+    r = subprocess.run([sys.executable, "-m", "services.cli", "lake", "recover", "--lake", str(lake), "--json"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     files = sorted(lake.rglob("*.mcap"))
@@ -367,7 +367,7 @@ def test_slow_consumer_and_full_disk(lab, tmp_path):
     recovered = tmp_path / "recovered.mcap"
     parts = sorted(disk.rglob("*.mcap.part"))
     assert len(parts) == 1, sorted(disk.rglob("*"))
-    r = subprocess.run([sys.executable, "-m", "shared", "lake", "recover", str(parts[0]), "--out", str(recovered),
+    r = subprocess.run([sys.executable, "-m", "services.cli", "lake", "recover", str(parts[0]), "--out", str(recovered),
                         "--json"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     acc = accounting(recovered)

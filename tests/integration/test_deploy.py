@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from shared.cli import build_parser
+from services.cli import build_parser
 from shared.service import ZenohSettings, load_config
 from tests.setting import unavailable
 

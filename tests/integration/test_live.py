@@ -122,7 +122,7 @@ class _Bus:
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.procs: dict[str, subprocess.Popen] = {}
         self.tmp = tmp
-        self.start("router", [sys.executable, "-m", "shared", "router", "--listen", self.endpoint])
+        self.start("router", [sys.executable, "-m", "services.cli", "router", "--listen", self.endpoint])
 
     def start(self, name: str, cmd: list[str] | None = None, *extra: str) -> subprocess.Popen:
         cmd = cmd or [sys.executable, "-m", f"services.{name}", "--mode", "peer", "--connect", self.endpoint, *extra]

@@ -116,9 +116,9 @@ def test_liveview_serves_decimated_streams_to_a_foxglove_client(tmp_path):
     bus_port, ws_port = _free_port(), _free_port()
     endpoint = f"tcp/127.0.0.1:{bus_port}"
     logs = open(tmp_path / "procs.log", "w")
-    router = subprocess.Popen([sys.executable, "-m", "shared", "router", "--listen", endpoint], cwd=ROOT,
+    router = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", endpoint], cwd=ROOT,
                               stdout=logs, stderr=logs)
-    view = subprocess.Popen([sys.executable, "-m", "shared", "liveview", "--mode", "peer", "--connect", endpoint,
+    view = subprocess.Popen([sys.executable, "-m", "services.cli", "liveview", "--mode", "peer", "--connect", endpoint,
                              "--port", str(ws_port), "--decimate", str(FACTOR)], cwd=ROOT, stdout=logs, stderr=logs)
     stop = threading.Event()
     try:

@@ -154,13 +154,13 @@ def test_three_hosts_in_namespaces_run_a_session_through_the_documented_endpoint
     try:
         for role in ADDRESSES:
             config = str(DEPLOY / "roles" / f"{role}.toml")
-            start(f"router-{role}", role, ["-m", "shared", "router", "--name", f"router-{role}", "--config", config,
+            start(f"router-{role}", role, ["-m", "services.cli", "router", "--name", f"router-{role}", "--config", config,
                                            "--zenoh-config", str(DEPLOY / "zenoh" / f"{role}-router.json5")])
             for name in SERVICES[role]:
                 start(name, role, ["-m", f"services.{name}", "--config", config])
         compute_cfg = str(DEPLOY / "roles" / "compute.toml")
         session = subprocess.run(
-            ["ip", "netns", "exec", hosts.ns["compute"], sys.executable, "-m", "shared", "session",
+            ["ip", "netns", "exec", hosts.ns["compute"], sys.executable, "-m", "services.cli", "session",
              "--config", compute_cfg, "--subject", "B", "--experiment", "I",
              "--calibration-seconds", "20", "--test-seconds", "10", "--json", "--timeout", "40",
              "--force"],  # a 20 s calibration may fail fit's acceptance rule; this test is about the layout

@@ -1,7 +1,7 @@
 """The recorder and the catalog owner as real processes on real Zenoh: a live session end to end,
 SIGKILL and recovery, SIGTERM, an unwritable lake and a full disk.
 
-Every process starts through the real CLI (``python -m shared recorder|lake ...``); the test
+Every process starts through the real CLI (``python -m services.cli recorder|lake ...``); the test
 publishes every stream itself with the project's lossless publishers, at 500 Hz, and waits on events
 (log lines, liveliness tokens, health counts, process exits), never on fixed sleeps.
 """
@@ -35,12 +35,12 @@ E = messages.EventKind
 
 
 class Proc:
-    """A ``python -m shared ...`` subprocess whose JSON log lines on stderr are collected."""
+    """A ``python -m services.cli ...`` subprocess whose JSON log lines on stderr are collected."""
 
     def __init__(self, *args: str) -> None:
         env = {k: v for k, v in os.environ.items() if not k.startswith("NEUROGAZE_")}
         self.args = args
-        self.popen = subprocess.Popen([sys.executable, "-m", "shared", *args], cwd=ROOT, env=env, text=True,
+        self.popen = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env, text=True,
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self.events: queue.Queue[dict[str, Any]] = queue.Queue()
         self.stderr: list[str] = []
@@ -100,7 +100,7 @@ def procs():
 
 def cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("NEUROGAZE_")}
-    return subprocess.run([sys.executable, "-m", "shared", *args], cwd=ROOT, env=env, text=True,
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env, text=True,
                           capture_output=True, timeout=timeout)
 
 

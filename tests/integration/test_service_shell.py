@@ -1,7 +1,7 @@
 """The service shell between real processes on localhost: discovery, health, shutdown, a router, no drops.
 
 Every process is started through its real entry point (``python -m shared.service.probe``,
-``python -m shared router``) on ports the test picks; the test waits on events (a JSON log line,
+``python -m services.cli router``) on ports the test picks; the test waits on events (a JSON log line,
 a liveliness token, a process exit), never on fixed sleeps.
 """
 
@@ -173,7 +173,7 @@ def test_discovery_health_bad_payloads_and_sigterm(procs):
 
 def test_router_and_two_clients(procs):
     port = free_port()
-    router = procs("-m", "shared", "router", "--listen", f"tcp/127.0.0.1:{port}")
+    router = procs("-m", "services.cli", "router", "--listen", f"tcp/127.0.0.1:{port}")
     router.wait_for_event("ready")
     client = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"]
     sub = procs(*probe("sub", *client, "--key", "neurogaze/lab1/test/out"))

@@ -1,6 +1,6 @@
 """Trainers and the registry as real processes on real Zenoh.
 
-Every process starts through the real CLI (``python -m shared lake serve | trainer | retrain | ...``)
+Every process starts through the real CLI (``python -m services.cli lake serve | trainer | retrain | ...``)
 on a lake of synthetic sessions recorded in-process (:mod:`tests.storage.registry_lake`).  The tests
 wait on events (log lines, liveliness tokens, announcements, job updates), never on fixed sleeps:
 
@@ -39,12 +39,12 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 class Proc:
-    """A ``python -m shared ...`` subprocess whose JSON log lines on stderr are collected."""
+    """A ``python -m services.cli ...`` subprocess whose JSON log lines on stderr are collected."""
 
     def __init__(self, *args: str) -> None:
         env = {k: v for k, v in os.environ.items() if not k.startswith("NEUROGAZE_")}
         self.args = args
-        self.popen = subprocess.Popen([sys.executable, "-m", "shared", *args], cwd=ROOT, env=env, text=True,
+        self.popen = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env, text=True,
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self.events: queue.Queue[dict[str, Any]] = queue.Queue()
         self.stderr: list[str] = []
@@ -267,7 +267,7 @@ def test_two_trainers_share_jobs_and_never_run_one_twice(procs, bus, tmp_path):
     # (B's job with the paper's causal targets, a hyper-parameter from the CLI: fitted on this lake's two
     # 20 s calibrations, its zero-phase candidate fails the acceptance rule, which this test is not about)
     retrain_cli = subprocess.Popen(
-        [sys.executable, "-m", "shared", "retrain", "--subject", "B", "--site", site, "--connect", endpoint, "--json",
+        [sys.executable, "-m", "services.cli", "retrain", "--subject", "B", "--site", site, "--connect", endpoint, "--json",
          "--set-hyper", "targets=causal"],
         cwd=ROOT, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         env={k: v for k, v in os.environ.items() if not k.startswith("NEUROGAZE_")})

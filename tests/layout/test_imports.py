@@ -6,8 +6,8 @@
 - ``services/<name>/`` imports no other service, except ``services/cli``, the ``neurogaze`` command,
   the one place allowed to reach every service.
 
-``KNOWN`` lists the imports that break a rule today, all of them in ``shared/cli``, which is to move
-to ``services/cli``: the test fails on any import that breaks a rule and is not listed, and on a
+``KNOWN`` lists the imports that break a rule today (none since the command moved from ``shared/cli``
+to ``services/cli``): the test fails on any import that breaks a rule and is not listed, and on a
 listed one that is gone (so the list only shrinks).
 """
 
@@ -18,12 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
-KNOWN = {
-    ("shared.cli", "services.recorder.__main__"),
-    ("shared.cli", "services.trainer.__main__"),
-    ("shared.cli", "services.liveview.__main__"),
-    ("shared.cli", "storage"),
-}
+KNOWN: set[tuple[str, str]] = set()
 
 
 def _imports(path: Path) -> list[str]:

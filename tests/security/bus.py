@@ -33,7 +33,7 @@ class Router:
         self.path.write_text(to_json5(config))
         self.endpoint = endpoint
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "shared", "router", "--name", name, "--listen", endpoint,
+            [sys.executable, "-m", "services.cli", "router", "--name", name, "--listen", endpoint,
              "--zenoh-config", str(self.path)],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []

@@ -25,7 +25,7 @@ HOSTS = ",".join(f"{h}={a}" for h, a in EXAMPLE_ADDRESSES.items())
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "shared", "deploy", *args], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "services.cli", "deploy", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
 
 

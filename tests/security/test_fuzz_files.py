@@ -84,7 +84,7 @@ def test_signal_corpus_is_refused_in_one_line(tmp_path):
             load_signals(corpus / name)
     # And on the command line: one line on stderr, no traceback.
     save_model(fitted_model(), tmp_path / "model.json")
-    r = subprocess.run([sys.executable, "-m", "shared", "evaluate", "--model", str(tmp_path / "model.json"),
+    r = subprocess.run([sys.executable, "-m", "services.cli", "evaluate", "--model", str(tmp_path / "model.json"),
                         "--eeg", str(corpus / "zero-record-duration.bdf"), "--positions", str(tmp_path / "none.csv")],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from shared.cli import main as neurogaze
+from services.cli import main as neurogaze
 from storage.lake import Lake
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -97,7 +97,7 @@ def _port() -> int:
 def owner(lake):
     """``neurogaze lake serve`` on a loopback endpoint; yields the flags that reach it."""
     endpoint = f"tcp/127.0.0.1:{_port()}"
-    proc = subprocess.Popen([sys.executable, "-m", "shared", "lake", "serve", "--lake", str(lake.root),
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "lake", "serve", "--lake", str(lake.root),
                              "--mode", "peer", "--listen", endpoint], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from shared.cli.robot import ARM_CHOICES
+from services.cli.robot import ARM_CHOICES
 from shared.robot import description
 from shared.robot.arms import ARM_NAMES, ARMS, Arm, ArmsExtraMissing, get_arm
 from shared.robot.model import END_EFFECTOR
@@ -217,7 +217,7 @@ def test_the_prepared_urdf_is_what_both_parsers_read():
 
 def _neurogaze(*args: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    return subprocess.run([sys.executable, "-m", "shared", *args], capture_output=True, text=True, timeout=300, env=env)
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=300, env=env)
 
 
 def test_robot_arms_lists_every_arm():
@@ -267,7 +267,7 @@ def test_every_arm_renders_and_is_in_the_picture(arm):
 
 def test_the_command_line_names_the_extra_when_an_arm_is_missing(monkeypatch, capsys):
     import shared.robot.arms as arms_module
-    from shared.cli import main
+    from services.cli import main
 
     def missing(name=None):
         if name not in (None, "pa10"):

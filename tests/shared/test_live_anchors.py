@@ -13,8 +13,8 @@ import pytest
 
 from shared import messages
 from shared.anchors import AnchorNoise, plan_drift_checks
-from shared.cli import UserError
-from shared.cli.live import (DRIFT_CHECK_LEAD_S, DRIFT_CHECK_MOVE_S, DRIFT_CHECK_SETTLE_S, DriftChecks,
+from services.cli import UserError
+from services.cli.live import (DRIFT_CHECK_LEAD_S, DRIFT_CHECK_MOVE_S, DRIFT_CHECK_SETTLE_S, DriftChecks,
                              _session_arguments, drift_check_errors, run_session)
 from shared.live.session import IndexedCollector
 from shared.pipeline import PipelineConfig, drift_state_for, fit_model

@@ -98,7 +98,7 @@ def test_a_missing_spkit_is_one_clear_error(monkeypatch):
 
 def test_simulate_subject_real_background_flag(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    args = [sys.executable, "-m", "shared", "simulate-subject", "--seed", "2", "--seconds", "3", "--eeg-rate", "500",
+    args = [sys.executable, "-m", "services.cli", "simulate-subject", "--seed", "2", "--seconds", "3", "--eeg-rate", "500",
             "--experiment", "II"]
     for name, extra in (("plain", []), ("real", ["--real-background"])):
         done = subprocess.run(args + ["--out", str(tmp_path / name)] + extra, env=env, cwd=REPO,

@@ -18,7 +18,7 @@ KEYS = {"path", "seconds", "rmse_mm", "max_error_mm", "min_joint_margin_rad", "c
 def _neurogaze(*args: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     return subprocess.run(
-        [sys.executable, "-m", "shared", *args], capture_output=True, text=True, timeout=120, env=env
+        [sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=120, env=env
     )
 
 

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from shared.cli import main
+from services.cli import main
 from shared.dsp import EEG_RATE
 from shared.study import (
     TABLE_COLUMNS,

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from shared.cli import main
+from services.cli import main
 from shared.io.edf import BIOSEMI_32, read_signals
 from shared.io.positions import read_positions
 from shared.synthetic import EMG_LABELS

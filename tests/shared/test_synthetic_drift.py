@@ -10,7 +10,7 @@ import pytest
 
 from shared.acquisition import SyntheticSource
 from shared.anchors import DriftCheck, plan_drift_checks, read_anchors
-from shared.cli import main
+from services.cli import main
 from shared.io.positions import read_positions
 from shared.synthetic import SubjectConfig, SyntheticSubject
 from shared.synthetic.motion import (

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.cli.offline import evaluate_files, fit_files
+from services.cli.offline import evaluate_files, fit_files
 from shared.io.edf import SignalRecording, write_signals
 from shared.io.positions import write_positions
 from shared.io.recording import align_positions, load_positions, load_signals

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from shared.cli import main
+from services.cli import main
 from storage.lake import LAKE_ENV, Lake, LakeError, check_name, resolve_root
 from tests.storage.lake_helpers import MONTH_NS, model_announcement, record_evaluated_session
 

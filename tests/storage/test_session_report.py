@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from shared.cli import main
+from services.cli import main
 from shared.metrics import axis_metrics
 from shared.pipeline import FilterSpec
 from storage.catalog import Catalog

@@ -18,7 +18,7 @@ import json
 import math
 from pathlib import Path
 
-from shared.cli import UserError
+from services.cli import UserError
 
 __all__ = ["register"]
 

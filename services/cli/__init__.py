@@ -14,7 +14,7 @@ import sys
 __all__ = ["UserError", "main"]
 
 # Modules contributing sub-commands; each defines register(subparsers).
-_COMMAND_MODULES = ("shared.cli.offline", "shared.cli.subject", "shared.cli.robot", "shared.cli.bus", "shared.cli.live", "shared.cli.lake", "shared.cli.view", "shared.cli.deploy", "shared.cli.models")
+_COMMAND_MODULES = ("services.cli.offline", "services.cli.subject", "services.cli.robot", "services.cli.bus", "services.cli.live", "services.cli.lake", "services.cli.view", "services.cli.deploy", "services.cli.models")
 
 
 class UserError(Exception):

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.cli import UserError
+from services.cli import UserError
 
 __all__ = ["register", "fit_files", "evaluate_files", "decode_file"]
 

@@ -26,7 +26,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def run_router(args: argparse.Namespace) -> int:
     """Run the router until SIGINT/SIGTERM; returns the exit code."""
-    from shared.cli import UserError
+    from services.cli import UserError
     from shared.service.bus import BusError
     from shared.service.config import ConfigError, config_from_args
     from shared.service.shell import Service

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from shared.cli import UserError
+from services.cli import UserError
 
 __all__ = ["register"]
 

@@ -62,7 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from shared.anchors import drift_check_anchors, plan_drift_checks, write_anchors
-    from shared.cli import UserError
+    from services.cli import UserError
     from shared.io.edf import SignalFileError, SignalRecording, write_signals
     from shared.io.positions import write_positions
     from shared.synthetic import EEG_LABELS, SubjectConfig, SyntheticSubject

@@ -20,7 +20,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from shared.cli import UserError
+from services.cli import UserError
 
 __all__ = ["register", "run_certs", "run_acl", "run_verify", "render_layout_files"]
 

@@ -25,7 +25,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from shared.cli import UserError
+from services.cli import UserError
 
 __all__ = ["register", "run_session", "SESSION_SERVICES"]
 
@@ -35,7 +35,7 @@ SESSION_SERVICES = ("acquisition", "preprocessing", "decoder", "controller", "si
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    for name in SERVICES:  # listed for --help; shared.cli.main hands their arguments straight to the service
+    for name in SERVICES:  # listed for --help; services.cli.main hands their arguments straight to the service
         p = sub.add_parser(name, help=f"run the {name} service (python -m services.{name}); all its flags apply",
                            add_help=False)
         p.set_defaults(func=_service_command(name))
@@ -526,7 +526,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
     acq = ["--set", f"acquisition.subject={args.subject}", "--set", f"acquisition.experiment={args.experiment}",
            "--set", f"acquisition.seed={args.seed}", "--set", f"acquisition.month={args.month}",
            "--set", f"acquisition.speed={args.speed}"]
-    commands = {"router": [python, "-m", "shared", "router", "--listen", endpoint]}
+    commands = {"router": [python, "-m", "services.cli", "router", "--listen", endpoint]}
     scheduling = _realtime_scheduling(args.realtime_priority)
     _progress(f"scheduling of the real-time services: {scheduling['note']}")
     rt = ["--set", f"service.realtime_priority={scheduling['priority']}"]
@@ -546,7 +546,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise UserError(str(exc)) from None
         lake_flag = ["--lake", args.lake] if args.lake else []
         commands["recorder"] = [python, "-m", "services.recorder", *common, *lake_flag]
-        commands["catalog"] = [python, "-m", "shared", "lake", "serve", *common, *lake_flag]
+        commands["catalog"] = [python, "-m", "services.cli", "lake", "serve", *common, *lake_flag]
     services = [n for n in commands if n != "router"]
     logs_dir = Path(args.keep_logs) if args.keep_logs else None
     if logs_dir:
