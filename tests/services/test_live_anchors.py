@@ -13,9 +13,9 @@ import pytest
 
 from shared import messages
 from shared.anchors import AnchorNoise, plan_drift_checks
-from services.cli import UserError
-from services.cli.live import (DRIFT_CHECK_LEAD_S, DRIFT_CHECK_MOVE_S, DRIFT_CHECK_SETTLE_S, DriftChecks,
-                             _session_arguments, drift_check_errors, run_session)
+from services.session.__main__ import add_session_arguments
+from services.session.conductor import (DRIFT_CHECK_LEAD_S, DRIFT_CHECK_MOVE_S, DRIFT_CHECK_SETTLE_S, DriftChecks,
+                                        SessionError, drift_check_errors, run_session)
 from shared.live.session import IndexedCollector
 from shared.pipeline import PipelineConfig, drift_state_for, fit_model
 from services.decoder.__main__ import (_NEVER, ANCHOR_CAPACITY, MAX_ANCHOR_ABS_M, AnchorWindows, _Decoder,
@@ -209,14 +209,14 @@ def test_drift_checks_are_published_as_the_decoded_stream_reaches_them():
 ])
 def test_bad_drift_check_flags_are_refused_before_the_session_starts(flags, expected):
     p = argparse.ArgumentParser()
-    _session_arguments(p)
+    add_session_arguments(p)
     opts = p.parse_args(flags)
-    with pytest.raises(UserError, match=expected):
+    with pytest.raises(SessionError, match=expected):
         run_session(SimpleNamespace(site="lab1"), opts)  # refused before it touches the bus
 
 
 def test_drift_checks_are_off_by_default():
     p = argparse.ArgumentParser()
-    _session_arguments(p)
+    add_session_arguments(p)
     opts = p.parse_args([])
     assert opts.drift_check_every == 0.0 and opts.drift_check_dwell == 1.0

@@ -1,0 +1,1 @@
+"""The session conductor service (see :mod:`services.session.conductor`)."""
