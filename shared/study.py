@@ -33,7 +33,7 @@ import numpy as np
 
 from shared.dsp import EEG_RATE, Resampler, interpolate_positions
 from shared.metrics import AXES
-from shared.pipeline import PipelineConfig, decode_and_score, fit_model, reference_positions
+from shared.pipeline import DecoderModel, PipelineConfig, decode_and_score, fit_model, reference_positions
 from shared.synthetic import SubjectConfig, SyntheticSubject
 
 __all__ = [
@@ -43,6 +43,7 @@ __all__ = [
     "PAPER_TABLE2",
     "StudyPlan",
     "Recording500",
+    "score_test_phase",
     "TrialResult",
     "Trace",
     "TableRow",
@@ -234,6 +235,16 @@ def session_windows(calibration_s: float, test_s: float, gap_s: float = GAP_S) -
 def session_seconds(calibration_s: float, test_s: float, gap_s: float = GAP_S) -> float:
     """Length of a session's continuous recording: its windows and a gap after the last."""
     return session_windows(calibration_s, test_s, gap_s)[-1][3] / EEG_RATE + gap_s + 0.5
+
+
+def score_test_phase(model: DecoderModel, rec: Recording500, calibration_s: float, test_s: float,
+                      gap_s: float = GAP_S) -> dict:
+    """Table I's metrics (and the lag) of ``model`` on the test phase of the session ``rec`` records
+    (:func:`session_windows`), decoded from the phase's first sample, as a live session reports them."""
+    _, _, start, stop = session_windows(calibration_s, test_s, gap_s)[-1]
+    X = rec.signals(model.config.inputs)[0][start:stop]
+    _, scores = decode_and_score(model, X, rec.positions[start:stop])
+    return scores
 
 
 @dataclass(frozen=True)

@@ -4,10 +4,11 @@
 (:class:`storage.recorder.Recorder`, fed in-process with stamped messages, as on the bus): stream
 descriptions, ``SESSION_START``, a calibration phase of two trials (the paper's training phase), a
 test phase of one trial, ``SESSION_END``; EEG, EMG (when the arm moves) and the tracker on the 500 Hz
-clock in blocks of ``block_s``.  When a model is given, the session is one that decoded with it: the
-model is announced (and so attached to the file), and the test trial's end carries Table I's metrics
-of that model on the test phase (decoded from the phase's first sample), which the catalog indexes as
-an evaluation.
+clock in blocks of ``block_s``.  When a model is given (:func:`record_recording`), the session is one
+that decoded with it: the model is announced (and so attached to the file), and the test trial's end
+carries the caller's Table I metrics of that model on the test phase
+(:func:`shared.study.score_test_phase`; storage records scores, it does not compute them), which the
+catalog indexes as an evaluation.
 
 This is how the study writes its sessions to a lake (``neurogaze study --lake``), and how the
 trainer's tests build lakes of months of sessions in seconds instead of running them live.
@@ -24,13 +25,12 @@ from typing import Any
 
 from shared import keys, messages
 from shared.dsp import EEG_RATE
-from shared.pipeline import decode_and_score
 from shared.study import GAP_S, Recording500, record_500hz, session_seconds, session_windows
 from shared.synthetic import SubjectConfig
 from storage.lake import Lake, LakeError
 from storage.recorder import Recorder, RecorderOptions
 
-__all__ = ["SessionSpec", "record_session", "record_recording", "record_study", "lake_source"]
+__all__ = ["SessionSpec", "record_session", "record_recording", "record_study", "lake_source", "synthetic_recording"]
 
 _NS_PER_SAMPLE = int(1e9 / EEG_RATE)
 
@@ -77,10 +77,12 @@ class _Feed:
 
 
 def record_recording(lake: Lake, spec: SessionSpec, rec: Recording500, *, model_payload: bytes | None = None,
-                     site: str = "lab1", block_s: float = 0.1) -> Path:
+                     test_metrics: dict[str, Any] | None = None, site: str = "lab1", block_s: float = 0.1) -> Path:
     """Write ``rec`` (calibration then test, per ``spec``'s lengths) as session ``spec.session_id``.
 
-    Returns the finished file's path.
+    With ``model_payload`` the session announces that model; ``test_metrics`` (the caller's scores of
+    it on the test phase, :func:`shared.study.score_test_phase`: storage records them, it does not
+    score) go on the test trial's end, as a live session files them.  Returns the finished file's path.
 
     Raises
     ------
@@ -127,13 +129,10 @@ def record_recording(lake: Lake, spec: SessionSpec, rec: Recording500, *, model_
         msg.header.session_id = spec.session_id
         msg.header.acq_time_ns = t0
         feed.put("model/announce", msg)
-        from shared.model_file import loads_model
-
-        model = loads_model(model_payload)
-        _, _, start, stop = windows[-1]
-        X = rec.signals(model.config.inputs)[0][start:stop]
-        _, scores = decode_and_score(model, X, rec.positions[start:stop])
-        metrics = {"metrics": scores, "model_version": msg.model_version}
+        if test_metrics is not None:
+            metrics = {"metrics": test_metrics, "model_version": msg.model_version}
+    elif test_metrics is not None:
+        raise ValueError("test_metrics are a model's scores: give the model_payload they belong to")
     block = max(1, int(round(block_s * EEG_RATE)))
 
     def samples(first: int, stop: int) -> None:
@@ -165,13 +164,18 @@ def record_recording(lake: Lake, spec: SessionSpec, rec: Recording500, *, model_
     return path
 
 
-def record_session(lake: Lake, spec: SessionSpec, *, model_payload: bytes | None = None, site: str = "lab1") -> Path:
-    """Generate the synthetic subject's session ``spec`` and record it (see :func:`record_recording`)."""
+def synthetic_recording(spec: SessionSpec) -> Recording500:
+    """The synthetic subject's continuous recording of session ``spec`` (every phase and gap)."""
     total = session_seconds(spec.calibration_s, spec.test_s, spec.gap_s)
     config = SubjectConfig(seed=spec.seed, experiment=spec.experiment, month=spec.month, subject=spec.subject,
                            eeg_rate=spec.eeg_rate)
-    rec = record_500hz(config, total)
-    return record_recording(lake, spec, rec, model_payload=model_payload, site=site)
+    return record_500hz(config, total)
+
+
+def record_session(lake: Lake, spec: SessionSpec, *, site: str = "lab1") -> Path:
+    """Generate the synthetic subject's session ``spec`` and record it, with no model (see
+    :func:`record_recording` for a session that decoded with one)."""
+    return record_recording(lake, spec, synthetic_recording(spec), site=site)
 
 
 def record_study(lake: Lake, plan: Any, *, site: str = "lab1", start_ns: int = 1_767_225_600 * 10**9,

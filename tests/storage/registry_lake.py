@@ -1,7 +1,7 @@
 """Lakes for the registry and trainer tests: subject B's sessions months apart, and models fitted on them.
 
 Sessions are the synthetic subject's, recorded through the recorder's logic
-(:func:`storage.synthetic_sessions.record_session`): a calibration phase of two 20 s trials and a
+(:mod:`storage.synthetic_sessions`): a calibration phase of two 20 s trials and a
 15 s test, at month 0 and month 2 (the cap put on again).  Models are fitted the way a trainer does
 (:mod:`storage.retraining`); a *weak* model keeps one principal component (``variance=0.3``), which
 on these sessions scores far below the paper's defaults (held-out CC about 0.5 against 0.8), so a
@@ -13,12 +13,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from shared.model_file import dumps_model
+from shared.model_file import dumps_model, loads_model
+from shared.study import score_test_phase
 from storage.catalog import Catalog
 from storage.lake import Lake
 from storage.registry import Registry
 from storage.retraining import RetrainOptions, fit_candidate, load_segments, pipeline_config, plan_training, subject_sessions
-from storage.synthetic_sessions import SessionSpec, record_session
+from storage.synthetic_sessions import SessionSpec, record_recording, synthetic_recording
 
 __all__ = ["T0", "DAY_NS", "WEAK", "make_lake", "fit_on", "add_session"]
 
@@ -29,10 +30,15 @@ WEAK = {"variance": 0.3}
 
 def add_session(lake: Lake, session_id: str, subject: str = "B", *, month: float = 0.0, seed: int = 11,
                 day: int = 0, model_payload: bytes | None = None, experiment: str = "I") -> Path:
-    """Record one synthetic session of ``subject`` ``day`` days after 2026-01-01."""
+    """Record one synthetic session of ``subject`` ``day`` days after 2026-01-01; with ``model_payload``,
+    one that decoded with that model (its test-phase metrics filed as a live session files them)."""
     spec = SessionSpec(session_id, subject, experiment, month, seed, start_ns=T0 + day * DAY_NS,
                        calibration_s=40.0, test_s=15.0)
-    return record_session(lake, spec, model_payload=model_payload)
+    rec = synthetic_recording(spec)
+    metrics = None
+    if model_payload is not None:
+        metrics = score_test_phase(loads_model(model_payload), rec, spec.calibration_s, spec.test_s, spec.gap_s)
+    return record_recording(lake, spec, rec, model_payload=model_payload, test_metrics=metrics)
 
 
 def make_lake(root: Path, subjects: tuple[str, ...] = ("B",)) -> Lake:
