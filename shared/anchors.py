@@ -34,10 +34,17 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 __all__ = [
+    "ANCHOR_CAPACITY",
+    "MAX_ANCHOR_ABS_M",
+    "MAX_ANCHOR_SAMPLES",
+    "AnchorWindows",
+    "anchor_problem",
+    "NEVER",
     "ANCHOR_HEADER",
     "DWELL_GAP_S",
     "DEFAULT_OUTPUT_SD_M",
@@ -323,3 +330,75 @@ def drift_check_anchors(checks: list[DriftCheck], rate_hz: float = 500.0) -> Anc
         return Anchors(np.empty(0), np.empty((0, 3)), np.empty(0))
     t = np.concatenate(ts)
     return Anchors(t=t, xyz=np.vstack(ps), sd_m=np.full(t.shape, np.nan))
+
+
+# ------------------------------------------------------------------ anchors on the bus (the decoder)
+
+#: Anchors kept waiting for (or inside) their window; beyond, the one received first is dropped (counted).
+ANCHOR_CAPACITY = 64
+#: Anchor coordinates beyond this (metres, any axis) are refused: no point the person looks at is that far.
+MAX_ANCHOR_ABS_M = 10.0
+#: An anchor window longer than this (samples: 60 s at 500 Hz) is refused: nobody fixates a point that long.
+MAX_ANCHOR_SAMPLES = 30_000
+NEVER = 1 << 63  # beyond any acquisition index
+
+
+class AnchorWindows:
+    """Anchors whose window is not past, by acquisition sample index.
+
+    ``next_start`` is the first index that may be an anchor sample (:data:`NEVER` with none
+    pending), so the hot path tests ``k >= next_start`` and nothing else.  :meth:`at` is called
+    with increasing indices; it drops the anchors whose window is past (``missed`` counts those no
+    sample fell in: they came too late) and returns the newest anchor covering ``k``.
+    """
+
+    def __init__(self, capacity: int = ANCHOR_CAPACITY) -> None:
+        self.capacity = int(capacity)
+        self._items: list[list[Any]] = []  # [start, end, xyz (3,), sd or None, samples fused], in arrival order
+        self.next_start = NEVER
+        self.missed = 0
+        self.dropped = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def add(self, start: int, end: int, xyz: np.ndarray, sd: float | None) -> None:
+        self._items.append([int(start), int(end), np.asarray(xyz, dtype=np.float64), sd, 0])
+        if len(self._items) > self.capacity:
+            self._items.pop(0)
+            self.dropped += 1
+        self.next_start = min(self.next_start, int(start))
+
+    def at(self, k: int) -> tuple[np.ndarray, float | None] | None:
+        """The anchor (position, s.d.) covering sample ``k``, if any; forgets windows ending at or before ``k``."""
+        keep, cover = [], None
+        for item in self._items:
+            if item[1] <= k:
+                self.missed += item[4] == 0
+                continue
+            keep.append(item)
+            if item[0] <= k:
+                cover = item  # the newest covering anchor wins: it is the latest instruction
+        self._items = keep
+        self.next_start = min((max(item[0], k + 1) for item in keep), default=NEVER)
+        if cover is None:
+            return None
+        cover[4] += 1
+        return cover[2], cover[3]
+
+
+def anchor_problem(msg: Any) -> str | None:
+    """Why an :class:`Anchor` message cannot be fused, or None if it can."""
+    xyz = (msg.x_m, msg.y_m, msg.z_m)
+    if not all(math.isfinite(v) for v in xyz):
+        return f"the point {xyz} is not finite"
+    if max(abs(v) for v in xyz) > MAX_ANCHOR_ABS_M:
+        return f"the point {xyz} lies beyond {MAX_ANCHOR_ABS_M:g} m"
+    start, end = msg.header.sample_index, msg.end_index
+    if end <= start:
+        return f"the window [{start}, {end}) is empty"
+    if end - start > MAX_ANCHOR_SAMPLES:
+        return f"the window [{start}, {end}) is longer than {MAX_ANCHOR_SAMPLES} samples"
+    if not (math.isfinite(msg.sd_m) and msg.sd_m >= 0):
+        return f"sd_m {msg.sd_m} is not a non-negative number"
+    return None

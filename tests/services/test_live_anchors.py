@@ -18,8 +18,8 @@ from services.session.conductor import (DRIFT_CHECK_LEAD_S, DRIFT_CHECK_MOVE_S, 
                                         SessionError, drift_check_errors, run_session)
 from shared.live.session import IndexedCollector
 from shared.pipeline import PipelineConfig, drift_state_for, fit_model
-from services.decoder.__main__ import (_NEVER, ANCHOR_CAPACITY, MAX_ANCHOR_ABS_M, AnchorWindows, _Decoder,
-                                       anchor_problem)
+from services.decoder.__main__ import _Decoder
+from shared.anchors import ANCHOR_CAPACITY, MAX_ANCHOR_ABS_M, NEVER, AnchorWindows, anchor_problem
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,7 @@ def _decode(dec: _Decoder, anchors: AnchorWindows, first: int, U: np.ndarray) ->
 
 def test_no_anchor_pending_is_one_comparison_against_a_sentinel():
     w = AnchorWindows()
-    assert w.next_start == _NEVER and len(w) == 0
+    assert w.next_start == NEVER and len(w) == 0
     w.add(1000, 1100, np.array([0.3, 0.0, 0.0]), None)
     assert w.next_start == 1000
     assert w.at(999) is None  # before the window: kept
@@ -59,7 +59,7 @@ def test_no_anchor_pending_is_one_comparison_against_a_sentinel():
     a, sd = w.at(1000)
     assert a.tolist() == [0.3, 0.0, 0.0] and sd is None and w.next_start == 1001
     assert w.at(1099) is not None
-    assert w.at(1100) is None and len(w) == 0 and w.next_start == _NEVER  # past: forgotten
+    assert w.at(1100) is None and len(w) == 0 and w.next_start == NEVER  # past: forgotten
     assert w.missed == 0
 
 
