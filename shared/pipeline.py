@@ -51,6 +51,7 @@ __all__ = [
     "StateSpaceMatrices",
     "DecoderModel",
     "FeatureExtractor",
+    "OutputDecoder",
     "PositionDecoder",
     "held_out_rmse_m",
     "drift_state_for",
@@ -300,8 +301,78 @@ def drift_state_for(model: DecoderModel, noise: AnchorNoise | None = None) -> Dr
     return DriftState(noise or AnchorNoise(), output_sd_m=held_out_rmse_m(model))
 
 
+class OutputDecoder:
+    """The decoder after the features: PCA inputs u_k (eq. 7) -> decoded position in metres.
+
+    Eq. (9) (with ``kalman=True`` the stochastic model as a :class:`shared.decoding.KalmanDecoder`,
+    which fuses an optional position measurement ``z``, metres, scaled by eq. 8 here), then eq. (8)
+    solved for Z (:meth:`MinMaxScaler.inverse`) and the drift state of :mod:`shared.anchors` added.
+    :class:`PositionDecoder` runs it after its :class:`FeatureExtractor`; the decoder service runs it
+    on the features preprocessing publishes.
+
+    Two ways to drive the drift state, which give the same numbers: :meth:`step` / :meth:`process`
+    step it on every sample; the live decoder, by acquisition sample index, adds the drift ``b`` to
+    :meth:`scaled`'s output and steps the state only on anchor samples (:meth:`fuse`), where its
+    variance first grows by the samples since its last step in one go
+    (:meth:`shared.anchors.DriftState.advance`, the same sum).
+    """
+
+    def __init__(self, model: DecoderModel, *, kalman: bool = False, measurement_cov: float = 1e-3,
+                 anchor_noise: AnchorNoise | None = None) -> None:
+        s = model.system
+        self.model = model
+        self.kalman = kalman
+        self.n_inputs = model.pca.n_components
+        if kalman:
+            self.core: StateSpaceDecoder | KalmanDecoder = KalmanDecoder(
+                s.A, s.B, s.C, s.D, s.Q, s.R, s.S, measurement_cov=measurement_cov
+            )
+        else:
+            self.core = StateSpaceDecoder(s.A, s.B, s.C, s.D)
+        self.drift = drift_state_for(model, anchor_noise)
+        self.inverse = model.scaler.inverse  # eq. (8) solved for Z
+        self.next_k = -1  # by sample index: the sample after the drift state's last step (-1: none yet)
+
+    def reset(self) -> None:
+        self.core.reset()
+        self.drift.reset()
+        self.next_k = -1
+
+    def scaled(self, u: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
+        """Eq. (9) for one sample: the scaled output y_k (with ``kalman``, ``z`` in metres fused)."""
+        if self.kalman:
+            return self.core.step(u, None if z is None else self.model.scaler.transform(z))
+        return self.core.step(u)
+
+    def position(self, y: np.ndarray) -> np.ndarray:
+        """The position of scaled output ``y`` off anchor samples: eq. (8) inverted, plus the drift."""
+        return self.inverse(y) + self.drift.b
+
+    def fuse(self, k: int, y: np.ndarray, anchor: np.ndarray, sd: float | None) -> np.ndarray:
+        """The position of sample ``k`` (scaled output ``y``) with ``anchor`` (metres) fused by the drift
+        state, as if it had stepped on every sample since its last step."""
+        if 0 <= self.next_k < k:
+            self.drift.advance(k - self.next_k)
+        z = self.drift.step(self.inverse(y), anchor, sd)
+        self.next_k = k + 1
+        return z
+
+    def step(self, u: np.ndarray, z: np.ndarray | None = None, anchor: np.ndarray | None = None,
+             anchor_sd: float | None = None) -> np.ndarray:
+        return self.drift.step(self.inverse(self.scaled(u, z)), anchor, anchor_sd)
+
+    def process(self, U: np.ndarray, Z: np.ndarray | None = None, anchors: np.ndarray | None = None,
+                anchor_sd: np.ndarray | None = None) -> np.ndarray:
+        if self.kalman:
+            Y = self.core.process(U, None if Z is None else self.model.scaler.transform(Z))
+        else:
+            Y = self.core.process(U)
+        return self.drift.process(self.inverse(Y), anchors, anchor_sd)
+
+
 class PositionDecoder:
-    """The whole real-time decoder: raw 500 Hz sample -> decoded position in metres (shoulder frame).
+    """The whole real-time decoder: raw 500 Hz sample -> decoded position in metres (shoulder frame):
+    a :class:`FeatureExtractor` then an :class:`OutputDecoder`.
 
     With ``kalman=True`` the stochastic model runs as a :class:`shared.decoding.KalmanDecoder` and
     ``step(x, z)`` fuses an optional position measurement ``z`` (metres; scaled by eq. 8 here).
@@ -315,40 +386,22 @@ class PositionDecoder:
                  anchor_noise: AnchorNoise | None = None) -> None:
         self.model = model
         self.features = FeatureExtractor(model)
-        s = model.system
+        self.output = OutputDecoder(model, kalman=kalman, measurement_cov=measurement_cov, anchor_noise=anchor_noise)
         self.kalman = kalman
-        if kalman:
-            self.decoder: StateSpaceDecoder | KalmanDecoder = KalmanDecoder(
-                s.A, s.B, s.C, s.D, s.Q, s.R, s.S, measurement_cov=measurement_cov
-            )
-        else:
-            self.decoder = StateSpaceDecoder(s.A, s.B, s.C, s.D)
-        self.drift = drift_state_for(model, anchor_noise)
-        self._inverse = model.scaler.inverse  # eq. (8) solved for Z
+        self.decoder = self.output.core
+        self.drift = self.output.drift
 
     def reset(self) -> None:
         self.features.reset()
-        self.decoder.reset()
-        self.drift.reset()
+        self.output.reset()
 
     def step(self, x: np.ndarray, z: np.ndarray | None = None, anchor: np.ndarray | None = None,
              anchor_sd: float | None = None) -> np.ndarray:
-        u = self.features.step(x)
-        if self.kalman:
-            zs = None if z is None else self.model.scaler.transform(z)
-            y = self.decoder.step(u, zs)
-        else:
-            y = self.decoder.step(u)
-        return self.drift.step(self._inverse(y), anchor, anchor_sd)
+        return self.output.step(self.features.step(x), z, anchor, anchor_sd)
 
     def process(self, X: np.ndarray, Z: np.ndarray | None = None, anchors: np.ndarray | None = None,
                 anchor_sd: np.ndarray | None = None) -> np.ndarray:
-        U = self.features.process(X)
-        if self.kalman:
-            Y = self.decoder.process(U, None if Z is None else self.model.scaler.transform(Z))
-        else:
-            Y = self.decoder.process(U)
-        return self.drift.process(self._inverse(Y), anchors, anchor_sd)
+        return self.output.process(self.features.process(X), Z, anchors, anchor_sd)
 
 
 def training_targets(Z: np.ndarray, config: PipelineConfig) -> np.ndarray:

@@ -32,38 +32,11 @@ import numpy as np
 
 from shared import keys, messages
 from shared.anchors import AnchorNoise, AnchorWindows, anchor_problem
-from shared.decoding import KalmanDecoder, StateSpaceDecoder
 from shared.live.models import accept_announcement, follow_current_model
-from shared.pipeline import drift_state_for
+from shared.pipeline import OutputDecoder
 from shared.service import QueuePolicy, Service, service_main
 
 NAME = "decoder"
-
-class _Decoder:
-    """One model version: eq. (9), the inverse of eq. (8) and the model's drift state."""
-
-    def __init__(self, model: Any, kalman: bool, noise: AnchorNoise) -> None:
-        s = model.system
-        self.model = model
-        self.core = KalmanDecoder(s.A, s.B, s.C, s.D, s.Q, s.R, s.S) if kalman else StateSpaceDecoder(s.A, s.B, s.C, s.D)
-        self.m = model.pca.n_components
-        self.inverse = model.scaler.inverse  # eq. (8) solved for Z
-        self.drift = drift_state_for(model, noise)
-        self.next_k = -1  # the sample after the drift state's last step (-1: none decoded yet)
-
-    def step(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        y = self.core.step(u)
-        return y, self.inverse(y) + self.drift.b
-
-    def fuse(self, k: int, y: np.ndarray, anchor: np.ndarray, sd: float | None) -> np.ndarray:
-        """The position of sample ``k`` (scaled output ``y``) with ``anchor`` fused: DriftState.step, as
-        if it had stepped on every sample since the last anchor (the variance grows by then in one go)."""
-        if 0 <= self.next_k < k:
-            self.drift.advance(k - self.next_k)
-        z = self.drift.step(self.inverse(y), anchor, sd)
-        self.next_k = k + 1
-        return z
-
 
 def run(svc: Service, _args: Any) -> int:
     site = svc.site
@@ -76,7 +49,7 @@ def run(svc: Service, _args: Any) -> int:
     except (TypeError, ValueError) as exc:
         print(f"decoder: error: [decoder] anchor settings: {exc}", file=sys.stderr)
         return 2
-    decoders: dict[str, _Decoder] = {}
+    decoders: dict[str, OutputDecoder] = {}
     lock = threading.Lock()
     # Features whose model is not parsed here yet wait, in order, instead of blocking Zenoh's thread.
     pending: deque[Any] = deque()
@@ -86,13 +59,13 @@ def run(svc: Service, _args: Any) -> int:
     current = {"version": ""}
     out = svc.publisher(keys.decoder_position(site), messages.DecodedPosition)
 
-    def decode(msg: Any, dec: _Decoder) -> None:
+    def decode(msg: Any, dec: OutputDecoder) -> None:
         if msg.model_version != current["version"]:
             current["version"] = msg.model_version
             svc.stats.model_version = msg.model_version
             svc.log.info("decoding with", extra={"model": msg.model_version, "sample_index": msg.header.sample_index})
         u_all, _ = messages.features_arrays(msg)
-        if u_all.shape[1] != dec.m:
+        if u_all.shape[1] != dec.n_inputs:
             svc.stats.count("wrong_input_count")
             return
         h = msg.header
@@ -100,7 +73,8 @@ def run(svc: Service, _args: Any) -> int:
             dec.next_k = h.sample_index  # the drift state starts at this model's first sample
         for row, u in enumerate(u_all):
             k = h.sample_index + row
-            y, z = dec.step(u)
+            y = dec.scaled(u)
+            z = dec.position(y)
             if k >= anchors.next_start:  # the only cost of anchors while none is due
                 z = fuse(k, dec, y, z)
             p = messages.DecodedPosition(x_m=float(z[0]), y_m=float(z[1]), z_m=float(z[2]), model_version=msg.model_version)
@@ -112,7 +86,7 @@ def run(svc: Service, _args: Any) -> int:
                 ph.session_id = h.session_id
             out.put(p)
 
-    def fuse(k: int, dec: _Decoder, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    def fuse(k: int, dec: OutputDecoder, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         missed = anchors.missed
         hit = anchors.at(k)
         if anchors.missed != missed:
@@ -136,7 +110,7 @@ def run(svc: Service, _args: Any) -> int:
             return
         model, version = accepted
         with lock:
-            decoders.setdefault(version, _Decoder(model, kalman, noise))
+            decoders.setdefault(version, OutputDecoder(model, kalman=kalman, anchor_noise=noise))
             svc.log.info("model loaded", extra={"model": version, "order": model.system.order, "waiting": len(pending)})
             drain()
 

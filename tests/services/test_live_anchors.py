@@ -17,8 +17,7 @@ from services.session.__main__ import add_session_arguments
 from services.session.conductor import (DRIFT_CHECK_LEAD_S, DRIFT_CHECK_MOVE_S, DRIFT_CHECK_SETTLE_S, DriftChecks,
                                         SessionError, drift_check_errors, run_session)
 from shared.live.session import IndexedCollector
-from shared.pipeline import PipelineConfig, drift_state_for, fit_model
-from services.decoder.__main__ import _Decoder
+from shared.pipeline import OutputDecoder, PipelineConfig, drift_state_for, fit_model
 from shared.anchors import ANCHOR_CAPACITY, MAX_ANCHOR_ABS_M, NEVER, AnchorWindows, anchor_problem
 
 
@@ -34,13 +33,18 @@ def model():
     return fit_model(recs, labels, PipelineConfig(order=2))
 
 
-def _decode(dec: _Decoder, anchors: AnchorWindows, first: int, U: np.ndarray) -> np.ndarray:
+def _Decoder(model, kalman: bool, noise: AnchorNoise) -> OutputDecoder:
+    return OutputDecoder(model, kalman=kalman, anchor_noise=noise)
+
+
+def _decode(dec: OutputDecoder, anchors: AnchorWindows, first: int, U: np.ndarray) -> np.ndarray:
     """The decoder service's per-row loop (services/decoder: decode and fuse), without the bus."""
     dec.next_k = first
     out = np.empty((U.shape[0], 3))
     for row, u in enumerate(U):
         k = first + row
-        y, z = dec.step(u)
+        y = dec.scaled(u)
+        z = dec.position(y)
         if k >= anchors.next_start:
             hit = anchors.at(k)
             if hit is not None:
