@@ -138,8 +138,6 @@ def test_samples_before_the_stream_is_declared_are_counted_as_waiting_and_not_us
     np.testing.assert_allclose(_u(got), want, rtol=0, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="the docstring says samples before a model are counted as "
-                   "waiting_for_model, but on_signal returns first (state.inputs is None != 'eeg')")
 def test_samples_before_any_model_are_counted_as_waiting_for_model(fitted):
     _, _, _, _, S, labels = fitted
     with Bus() as bus:

@@ -2,22 +2,15 @@
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from shared.io.edf import read_signals
 from shared.synthetic import EEG_LABELS, SubjectConfig, SyntheticSubject
 from shared.synthetic import real_background as rb
 
 import spkit  # noqa: E402,F401  (a dependency of neurogaze: it carries the EEG sample; missing is an error, not a skip)
 
-REPO = Path(__file__).resolve().parents[2]
 
 
 def test_the_sample_is_spkits_16_s_of_14_channel_eeg_all_on_the_biosemi_cap():
@@ -96,17 +89,3 @@ def test_a_missing_spkit_is_one_clear_error(monkeypatch):
         rb.load_sample.cache_clear()
 
 
-def test_simulate_subject_real_background_flag(tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    args = [sys.executable, "-m", "services.cli", "simulate-subject", "--seed", "2", "--seconds", "3", "--eeg-rate", "500",
-            "--experiment", "II"]
-    for name, extra in (("plain", []), ("real", ["--real-background"])):
-        done = subprocess.run(args + ["--out", str(tmp_path / name)] + extra, env=env, cwd=REPO,
-                              capture_output=True, text=True, timeout=120)
-        assert done.returncode == 0, done.stderr
-    plain, real = (read_signals(tmp_path / n / "eeg.bdf") for n in ("plain", "real"))
-    changed = {plain.labels[i] for i in np.flatnonzero(np.any(real.data != plain.data, axis=0))}
-    assert changed == set(rb.SAMPLE_LABELS)
-    meta = json.loads((tmp_path / "real" / "subject.json").read_text())
-    assert meta["real_background"]["channels"] == list(rb.SAMPLE_LABELS)
-    assert json.loads((tmp_path / "plain" / "subject.json").read_text())["real_background"] is None

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import threading
 
 import numpy as np
 import pytest
 
 from shared.acquisition import SyntheticSource
-from shared.anchors import DriftCheck, plan_drift_checks, read_anchors
-from services.cli import main
-from shared.io.positions import read_positions
+from shared.anchors import DriftCheck, plan_drift_checks
 from shared.synthetic import SubjectConfig, SyntheticSubject
 from shared.synthetic.motion import (
     TRIGGER_DRIFT_CHECK,
@@ -329,43 +326,3 @@ def test_fixations_from_another_thread_land_between_reads_of_every_source_of_the
 # ---- the command line ------------------------------------------------------------------------
 
 
-def test_simulate_subject_with_drift_checks_writes_their_anchors(tmp_path, capsys):
-    out = tmp_path / "rec"
-    assert main(["simulate-subject", "--out", str(out), "--seed", "5", "--experiment", "I*", "--seconds", "17",
-                 "--eeg-rate", "500", "--drift-check-every", "5", "--electrode-walk", "10"]) == 0
-    assert "anchors.csv" in capsys.readouterr().out
-    meta = json.loads((out / "subject.json").read_text())
-    assert meta["files"]["anchors"] == "anchors.csv" and meta["electrode_walk_uv_per_sqrt_s"] == 10.0
-    checks = meta["drift_checks"]
-    assert [c["move_from_s"] for c in checks] == [5.0, 10.0, 15.0]
-    anchors = read_anchors(out / "anchors.csv")
-    assert len(anchors) == 3 * 350  # 0.7 s of settled dwell at 500 Hz each
-    pos = read_positions(out / "positions.csv")
-    for c in checks:
-        assert c["move_from_s"] < c["dwell_from_s"] < c["anchor_from_s"] < c["dwell_to_s"]
-        rows = (anchors.t >= c["anchor_from_s"] - 1e-9) & (anchors.t <= c["dwell_to_s"])
-        assert rows.sum() == 350
-        np.testing.assert_allclose(anchors.xyz[rows], np.tile(c["point"], (350, 1)))
-        m = _dwell(pos.t, DriftCheck(tuple(c["point"]), c["move_from_s"], c["dwell_from_s"], c["dwell_to_s"],
-                                     c["anchor_from_s"]))
-        assert np.abs(pos.xyz[m] - c["point"]).max() < 5 * TRACKER_NOISE_M
-    in_dwell = np.zeros(len(anchors), dtype=bool)
-    for c in checks:
-        in_dwell |= (anchors.t >= c["dwell_from_s"]) & (anchors.t <= c["dwell_to_s"])
-    assert in_dwell.all()
-    # without the option: no anchors, the default walk, no checks
-    assert main(["simulate-subject", "--out", str(tmp_path / "plain"), "--seconds", "2", "--eeg-rate", "500"]) == 0
-    plain = json.loads((tmp_path / "plain" / "subject.json").read_text())
-    assert "anchors" not in plain["files"] and plain["drift_checks"] == []
-    assert plain["electrode_walk_uv_per_sqrt_s"] == ELECTRODE_WALK_UV_PER_SQRT_S
-
-
-@pytest.mark.parametrize("argv, message", [
-    (["--drift-check-every", "1"], "leave no time between them"),
-    (["--drift-check-every", "-5"], "--drift-check-every must be a positive number"),
-    (["--electrode-walk", "-1"], "--electrode-walk must be a non-negative number"),
-])
-def test_bad_drift_options_give_one_clear_line(tmp_path, capsys, argv, message):
-    assert main(["simulate-subject", "--out", str(tmp_path / "x"), "--seconds", "5"] + argv) == 2
-    err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err and err.count("\n") == 1

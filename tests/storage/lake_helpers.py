@@ -23,7 +23,7 @@ import numpy as np
 from shared import keys, messages
 
 __all__ = ["NODE_DIR", "MONTH_NS", "Stamper", "fitted_model", "node_check", "event", "metrics_detail",
-           "model_announcement", "record_evaluated_session", "generate_lake", "TestSession", "record_test_session"]
+           "model_announcement", "record_evaluated_session", "generate_lake", "TestSession", "record_test_session", "report_lake"]
 
 NODE_DIR = Path(__file__).resolve().parent / "node"
 
@@ -296,3 +296,20 @@ def record_test_session(lake: Any, session_id: str = "t1", *, start_ns: int = 1_
     path = rec.close()
     assert path is not None
     return TestSession(path, session_id, idx0, score, anchors, version)
+
+
+def report_lake(root: Path) -> tuple[Any, dict[str, Any]]:
+    """One lake for the session-report tests: t1 (drifting, two drift checks, a non-default position
+    filter in its model), t2 (no per-minute detail in its PHASE_END), t3 (no tracker), c1
+    (calibration only)."""
+    from shared.pipeline import FilterSpec
+    from storage.lake import Lake
+
+    lake = Lake(root)
+    sessions = {
+        "t1": record_test_session(lake, "t1", position_filter=FilterSpec(2, 2.5)),
+        "t2": record_test_session(lake, "t2", with_detail=False, seconds=12.0),
+        "t3": record_test_session(lake, "t3", with_tracker=False, seconds=6.0),
+        "c1": record_test_session(lake, "c1", calibration_only=True),
+    }
+    return lake, sessions

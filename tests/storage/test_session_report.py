@@ -1,5 +1,5 @@
 """A recorded session's report from its MCAP file (storage.session_report), the per-minute metrics in
-the file and the catalog, and ``neurogaze lake report`` through the real CLI.
+the file and the catalog (``neurogaze lake report`` through the real CLI: tests/services/cli/test_lake_report.py).
 
 Every session here is recorded by the project's :class:`storage.recorder.Recorder` into a real MCAP
 file (:func:`tests.storage.lake_helpers.record_test_session`), with the live session's own scoring.
@@ -7,12 +7,9 @@ file (:func:`tests.storage.lake_helpers.record_test_session`), with the live ses
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
-from services.cli import main
 from shared.metrics import axis_metrics
 from shared.pipeline import FilterSpec
 from storage.catalog import Catalog
@@ -20,21 +17,12 @@ from storage.lake import Lake
 from storage.mcap_reader import read_summary, verify_file
 from storage.session_report import ReportError, make_session_report, read_test_phase, report_dir, report_html
 from tests.shared.test_session_report import png_size
-from tests.storage.lake_helpers import record_test_session
+from tests.storage.lake_helpers import report_lake
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """One lake: t1 (drifting, two drift checks, a non-default position filter in its model),
-    t2 (no per-minute detail in its PHASE_END), t3 (no tracker), c1 (calibration only)."""
-    lake = Lake(tmp_path_factory.mktemp("lake") / "lake")
-    sessions = {
-        "t1": record_test_session(lake, "t1", position_filter=FilterSpec(2, 2.5)),
-        "t2": record_test_session(lake, "t2", with_detail=False, seconds=12.0),
-        "t3": record_test_session(lake, "t3", with_tracker=False, seconds=6.0),
-        "c1": record_test_session(lake, "c1", calibration_only=True),
-    }
-    return lake, sessions
+    return report_lake(tmp_path_factory.mktemp("lake") / "lake")
 
 
 def test_the_report_reads_exactly_what_the_live_session_scored(recorded):
@@ -109,39 +97,3 @@ def test_the_file_and_the_catalog_keep_the_rmse_per_minute(recorded, tmp_path):
         before = catalog.query("SELECT * FROM window_evaluations ORDER BY ALL").rows
         assert catalog.index(copy, rebuild=True).indexed == 4
         assert catalog.query("SELECT * FROM window_evaluations ORDER BY ALL").rows == before
-
-
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def test_lake_report_and_lake_sql_through_the_cli(recorded, capsys, tmp_path):
-    lake, sessions = recorded
-    root = str(lake.root)
-    assert run(capsys, "lake", "index", "--lake", root)[0] == 0
-    code, out, _ = run(capsys, "lake", "sql", "--lake", root, "--format", "json",
-                       "SELECT window_index, round(rmse_m * 100, 2) AS rmse_cm FROM window_evaluations "
-                       "WHERE session_id = ? AND axis = 'z' ORDER BY window_index", "-p", "t1")
-    windows = sessions["t1"].score["window_rmse_cm"]
-    assert code == 0 and json.loads(out) == [{"window_index": k, "rmse_cm": round(w["rmse_cm"]["z"], 2)}
-                                             for k, w in enumerate(windows)]
-    target = report_html(sessions["t2"].path)
-    assert not target.exists()
-    code, out, _ = run(capsys, "lake", "report", "--lake", root, "t2")
-    assert code == 0 and out.strip() == str(target) and target.is_file()
-    code, out, _ = run(capsys, "lake", "report", "--lake", root, "t1", "--out", str(tmp_path / "elsewhere"), "--json")
-    assert code == 0 and json.loads(out) == {"session": "t1", "reports": [str(tmp_path / "elsewhere" / "report.html")]}
-    assert "<h1>Session t1</h1>" in (tmp_path / "elsewhere" / "report.html").read_text()
-    code, out, _ = run(capsys, "lake", "report", str(sessions["t3"].path), "--out", str(tmp_path / "by-file"))
-    assert code == 0 and (tmp_path / "by-file" / "positions.png").is_file()
-    cases = [
-        (["lake", "report", "--lake", root, "nope"], "no session 'nope' in the catalog"),
-        (["lake", "report", "--lake", root, "c1"], "session c1 has no test phase"),
-        (["lake", "report", str(tmp_path / "missing.mcap")], "no such session file"),
-    ]
-    for argv, expected in cases:
-        code, out, err = run(capsys, *argv)
-        assert code == 2, (argv, out, err)
-        assert expected in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (argv, err)
