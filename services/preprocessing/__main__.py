@@ -71,9 +71,9 @@ def run(svc: Service, _args: Any) -> int:
     def on_signal(kind: str):
         def handler(msg: Any) -> None:
             with lock:
-                if state.inputs != kind:
-                    return
-                if not state.ready():
+                if state.inputs is not None and state.inputs != kind:
+                    return  # the model decodes the other stream
+                if state.inputs is None or not state.ready():
                     svc.stats.count("waiting_for_model")
                     return
                 block = messages.block_array(msg)
