@@ -28,6 +28,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from tests.helpers import Namespaces
 from tests.helpers import ip as _ip
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -126,12 +127,9 @@ class Lab:
 
     def __init__(self, tmp: Path, *, extra_roles: dict[str, str] | None = None,
                  grants: list[str] | None = None) -> None:
-        tag = f"{os.getpid() % 100000}"
         self.tmp = tmp
-        self.ns = {host: f"ng8-{host[:3]}-{tag}" for host in ADDRESSES}
-        self.ports = {host: f"ng8{host[0]}{tag}b" for host in ADDRESSES if host != "compute"}
-        self.tag = tag
-        self.created: list[str] = []
+        self.net = Namespaces(ADDRESSES, "ng8")
+        self.ns, self.ports = self.net.ns, self.net.ports
         self.mounts: list[Path] = []
         self.procs: dict[str, Proc] = {}
         self.exits: dict[str, list[int]] = {}
@@ -144,30 +142,8 @@ class Lab:
     # --- building ----------------------------------------------------------------------------------
 
     def create(self) -> None:
-        """Namespaces and the switch; PermissionError where the kernel refuses."""
-        for name in self.ns.values():
-            r = _ip("netns", "add", name, check=False)
-            if r.returncode != 0:
-                raise PermissionError(r.stderr.strip() or f"ip netns add exited {r.returncode}")
-            self.created.append(name)
-        hub = self.ns["compute"]
-        r = _ip("-n", hub, "link", "add", "br0", "type", "bridge", check=False)
-        if r.returncode != 0:
-            raise PermissionError(f"no bridge device inside a namespace: {r.stderr.strip()}")
-        for host, ns in self.ns.items():
-            _ip("-n", ns, "link", "set", "lo", "up")
-            if ns == hub:
-                continue
-            inside, outside = f"ng8{host[0]}{self.tag}", self.ports[host]
-            _ip("link", "add", inside, "type", "veth", "peer", "name", outside)
-            _ip("link", "set", inside, "netns", ns)
-            _ip("link", "set", outside, "netns", hub)
-            _ip("-n", hub, "link", "set", outside, "master", "br0")
-            _ip("-n", hub, "link", "set", outside, "up")
-            _ip("-n", ns, "addr", "add", f"{ADDRESSES[host]}/24", "dev", inside)
-            _ip("-n", ns, "link", "set", inside, "up")
-        _ip("-n", hub, "addr", "add", f"{ADDRESSES['compute']}/24", "dev", "br0")
-        _ip("-n", hub, "link", "set", "br0", "up")
+        """Namespaces and the switch (:class:`tests.helpers.Namespaces`); PermissionError where the kernel refuses."""
+        self.net.create()
 
     def secure(self) -> None:
         """The lab CA, every host's certificates and its TLS + access-control files."""
@@ -291,12 +267,7 @@ class Lab:
             if r.returncode != 0:
                 left.append(f"mount {path}: {r.stderr.strip()}")
         self.mounts.clear()
-        for name in self.created:
-            r = _ip("netns", "del", name, check=False)
-            if r.returncode != 0:
-                left.append(f"{name}: {r.stderr.strip()}")
-        self.created.clear()
-        return left
+        return left + self.net.remove()
 
 
 def lab_or_skip(tmp: Path, **kwargs: Any) -> Lab:

@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 
 from tests.setting import unavailable
-from tests.helpers import ip as _ip
+from tests.helpers import Namespaces
 
 ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
@@ -49,52 +49,6 @@ with Service("netns-check", load_config(sys.argv[2])) as svc:
                     "malformed": s.malformed} for s in h.streams}}
 print(json.dumps(out))
 """
-
-
-class Hosts:
-    """Three namespaces on one bridge; :meth:`remove` deletes them (and so their interfaces)."""
-
-    def __init__(self) -> None:
-        tag = f"{os.getpid() % 100000}"
-        self.ns = {role: f"ng-{role[:3]}-{tag}" for role in ADDRESSES}
-        self.created: list[str] = []
-        self.tag = tag
-
-    def create(self) -> None:
-        for role, name in self.ns.items():
-            r = _ip("netns", "add", name, check=False)
-            if r.returncode != 0:
-                raise PermissionError(r.stderr.strip() or f"ip netns add exited {r.returncode}")
-            self.created.append(name)
-        hub = self.ns["compute"]
-        r = _ip("-n", hub, "link", "add", "br0", "type", "bridge", check=False)
-        if r.returncode != 0:
-            raise PermissionError(f"no bridge device inside a namespace: {r.stderr.strip()}")
-        for role, ns in self.ns.items():
-            _ip("-n", ns, "link", "set", "lo", "up")
-            if ns == hub:
-                continue  # the hub's own address is on the bridge
-            # One veth pair per other host: one end in the host's namespace, the other on the hub's bridge.
-            inside, outside = f"ng{role[0]}{self.tag}", f"ng{role[0]}{self.tag}b"
-            _ip("link", "add", inside, "type", "veth", "peer", "name", outside)
-            _ip("link", "set", inside, "netns", ns)
-            _ip("link", "set", outside, "netns", hub)
-            _ip("-n", hub, "link", "set", outside, "master", "br0")
-            _ip("-n", hub, "link", "set", outside, "up")
-            _ip("-n", ns, "addr", "add", f"{ADDRESSES[role]}/24", "dev", inside)
-            _ip("-n", ns, "link", "set", inside, "up")
-        _ip("-n", hub, "addr", "add", f"{ADDRESSES['compute']}/24", "dev", "br0")
-        _ip("-n", hub, "link", "set", "br0", "up")
-
-    def remove(self) -> list[str]:
-        """Delete every namespace created; returns those that could not be deleted."""
-        left = []
-        for name in self.created:
-            r = _ip("netns", "del", name, check=False)
-            if r.returncode != 0:
-                left.append(f"{name}: {r.stderr.strip()}")
-        self.created.clear()
-        return left
 
 
 def _env() -> dict[str, str]:
@@ -123,7 +77,7 @@ def _connections(ns: str) -> list[tuple[str, str, list[int]]]:
 def hosts():
     if shutil.which("ip") is None:
         unavailable("the ip command (iproute2) is not installed")
-    h = Hosts()
+    h = Namespaces(ADDRESSES, "ng")
     try:
         h.create()
     except PermissionError as exc:

@@ -9,11 +9,8 @@ publishes every stream itself with the project's lossless publishers, at 500 Hz,
 from __future__ import annotations
 
 import json
-import os
-import queue
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -27,69 +24,19 @@ from shared.live.models import announcement
 from shared.service import Publisher, ZenohSettings, open_session, query_health, wait_for_services
 from storage.mcap_reader import iter_messages, last, read_summary, verify_file
 from tests.storage.lake_helpers import fitted_model, metrics_detail, node_check
-from tests.helpers import free_port
+from tests.helpers import LogProc, cli, free_port
 from tests.setting import unavailable
 
 ROOT = Path(__file__).resolve().parents[2]
 E = messages.EventKind
 
 
-class Proc:
-    """A ``python -m services.cli ...`` subprocess whose JSON log lines on stderr are collected."""
-
-    def __init__(self, *args: str) -> None:
-        env = {k: v for k, v in os.environ.items() if not k.startswith("NEUROGAZE_")}
-        self.args = args
-        self.popen = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env, text=True,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        self.events: queue.Queue[dict[str, Any]] = queue.Queue()
-        self.stderr: list[str] = []
-        self.stdout: list[str] = []
-        self._threads = [threading.Thread(target=self._read, args=(self.popen.stderr, True), daemon=True),
-                         threading.Thread(target=self._read, args=(self.popen.stdout, False), daemon=True)]
-        for t in self._threads:
-            t.start()
-
-    def _read(self, pipe: Any, is_err: bool) -> None:
-        for line in pipe:
-            (self.stderr if is_err else self.stdout).append(line)
-            if is_err:
-                try:
-                    self.events.put(json.loads(line))
-                except json.JSONDecodeError:
-                    pass
-
-    def wait_for(self, event: str, timeout: float = 30.0) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.popen.poll() is not None and self.events.empty():
-                break
-            try:
-                line = self.events.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if line.get("event") == event:
-                return line
-        raise AssertionError(f"no {event!r} from {self.args}:\n{''.join(self.stderr)[-3000:]}")
-
-    def finish(self, timeout: float = 60.0) -> int:
-        self.popen.wait(timeout=timeout)
-        for t in self._threads:
-            t.join(10)
-        return self.popen.returncode
-
-    def kill(self) -> None:
-        if self.popen.poll() is None:
-            self.popen.kill()
-            self.popen.wait(10)
-
-
 @pytest.fixture
 def procs():
-    started: list[Proc] = []
+    started: list[LogProc] = []
 
-    def start(*args: str) -> Proc:
-        proc = Proc(*args)
+    def start(*args: str) -> LogProc:
+        proc = LogProc.neurogaze(*args)
         started.append(proc)
         return proc
 
@@ -98,10 +45,6 @@ def procs():
         proc.kill()
 
 
-def cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("NEUROGAZE_")}
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env, text=True,
-                          capture_output=True, timeout=timeout)
 
 
 class Streams:

@@ -7,12 +7,7 @@ a liveliness token, a process exit), never on fixed sleeps.
 
 from __future__ import annotations
 
-import json
-import os
-import queue
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -21,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.helpers import free_port
+from tests.helpers import LogProc, clean_env, free_port
 import zenoh
 
 from shared import keys, messages
@@ -40,71 +35,12 @@ ROOT = Path(__file__).resolve().parents[2]
 SHUTDOWN_BOUND_S = 5.0
 
 
-class Proc:
-    """A subprocess whose stderr JSON log lines are collected by a reader thread."""
-
-    def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
-        full_env = {**os.environ, **(env or {})}
-        full_env.pop("NEUROGAZE_CONFIG", None)
-        self.args = args
-        self.popen = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=full_env, text=True,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        self.lines: queue.Queue[dict[str, Any]] = queue.Queue()
-        self.stderr: list[str] = []
-        self.stdout: list[str] = []
-        self._readers = [threading.Thread(target=self._read, daemon=True),
-                         threading.Thread(target=self._read_stdout, daemon=True)]
-        for reader in self._readers:
-            reader.start()
-
-    def _read_stdout(self) -> None:
-        assert self.popen.stdout is not None
-        for line in self.popen.stdout:
-            self.stdout.append(line)
-
-    def _read(self) -> None:
-        assert self.popen.stderr is not None
-        for line in self.popen.stderr:
-            self.stderr.append(line)
-            try:
-                self.lines.put(json.loads(line))
-            except json.JSONDecodeError:
-                pass
-
-    def wait_for_event(self, event: str, timeout: float = 20.0) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or self.popen.poll() is not None and self.lines.empty():
-                raise AssertionError(f"no {event!r} log line from {self.args}; stderr:\n{''.join(self.stderr)}")
-            try:
-                line = self.lines.get(timeout=min(remaining, 0.5))
-            except queue.Empty:
-                continue
-            if line.get("event") == event:
-                return line
-
-    def finish(self, timeout: float = 60.0) -> tuple[int, dict[str, Any] | None]:
-        """Wait for exit; the exit code and the JSON report printed on stdout (if any)."""
-        self.popen.wait(timeout=timeout)
-        for reader in self._readers:  # both pipes reach EOF once the process is gone
-            reader.join(10)
-        out = "".join(self.stdout).strip()
-        report = json.loads(out.splitlines()[-1]) if out else None
-        return self.popen.returncode, report
-
-    def kill(self) -> None:
-        if self.popen.poll() is None:
-            self.popen.kill()
-            self.popen.wait(10)
-
-
 @pytest.fixture
 def procs():
-    started: list[Proc] = []
+    started: list[LogProc] = []
 
-    def start(*args: str, env: dict[str, str] | None = None) -> Proc:
-        proc = Proc(list(args), env)
+    def start(*args: str, env: dict[str, str] | None = None) -> LogProc:
+        proc = LogProc(list(args), clean_env(env))
         started.append(proc)
         return proc
 
@@ -125,7 +61,7 @@ def test_discovery_health_bad_payloads_and_sigterm(procs):
     port = free_port()
     site = "lab7"
     sub = procs(*probe("sub", "--listen", f"tcp/127.0.0.1:{port}"), env={"NEUROGAZE_SITE": site})
-    sub.wait_for_event("ready")
+    sub.wait_for("ready")
     session = peer_session(port)
     try:
         wait_for_service(session, site, "probe-sub", timeout=20)  # NEUROGAZE_SITE reached the service
@@ -160,7 +96,7 @@ def test_discovery_health_bad_payloads_and_sigterm(procs):
 
         sub.popen.send_signal(signal.SIGTERM)
         t0 = time.monotonic()
-        code, report = sub.finish(timeout=SHUTDOWN_BOUND_S + 10)
+        code, report = sub.finish(timeout=SHUTDOWN_BOUND_S + 10), sub.report()
         assert code == 0 and time.monotonic() - t0 < SHUTDOWN_BOUND_S
         assert report["received"] == 100 and report["malformed"] == 3
         assert wait_for_exit(session, site, "probe-sub", timeout=10)
@@ -174,19 +110,19 @@ def test_discovery_health_bad_payloads_and_sigterm(procs):
 def test_router_and_two_clients(procs):
     port = free_port()
     router = procs("-m", "services.cli", "router", "--listen", f"tcp/127.0.0.1:{port}")
-    router.wait_for_event("ready")
+    router.wait_for("ready")
     client = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"]
     sub = procs(*probe("sub", *client, "--key", "neurogaze/lab1/test/out"))
-    sub.wait_for_event("ready")
+    sub.wait_for("ready")
     # pub -> relay -> sub, all three clients of the router
     relay = procs(*probe("relay", *client, "--key", "neurogaze/lab1/test/in", "--out-key",
                          "neurogaze/lab1/test/out", "--wait-for", "probe-sub"))
-    relay.wait_for_event("ready")
+    relay.wait_for("ready")
     pub = procs(*probe("pub", *client, "--key", "neurogaze/lab1/test/in", "--count", "3000",
                        "--rate-hz", "0", "--wait-for", "probe-relay"))
-    sub_code, sub_report = sub.finish()
-    relay_code, relay_report = relay.finish()
-    pub_code, pub_report = pub.finish()
+    sub_code, sub_report = sub.finish(), sub.report()
+    relay_code, relay_report = relay.finish(), relay.report()
+    pub_code, pub_report = pub.finish(), pub.report()
     assert (sub_code, relay_code, pub_code) == (0, 0, 0)
     assert pub_report["sent"] == 3000 and relay_report["forwarded"] == 3000
     assert (sub_report["received"], sub_report["missing"], sub_report["lost"]) == (3000, 0, 0)
@@ -201,7 +137,7 @@ def test_router_and_two_clients(procs):
         session.close()
     router.popen.send_signal(signal.SIGINT)
     t0 = time.monotonic()
-    code, _ = router.finish(timeout=SHUTDOWN_BOUND_S + 10)
+    code = router.finish(timeout=SHUTDOWN_BOUND_S + 10)
     assert code == 0 and time.monotonic() - t0 < SHUTDOWN_BOUND_S
 
 
@@ -209,11 +145,11 @@ def _burst(procs, publisher: str, count: int, work_us: float, drain_s: float) ->
     port = free_port()
     sub = procs(*probe("sub", "--listen", f"tcp/127.0.0.1:{port}", "--work-us", str(work_us),
                        "--set", f"service.health_window={count}", "--set", f"probe.drain_s={drain_s}"))
-    sub.wait_for_event("ready")
+    sub.wait_for("ready")
     pub = procs(*probe("pub", "--connect", f"tcp/127.0.0.1:{port}", "--count", str(count), "--rate-hz", "0",
                        "--publisher", publisher, "--wait-for", "probe-sub"))
-    sub_code, report = sub.finish()
-    pub_code, pub_report = pub.finish()
+    sub_code, report = sub.finish(), sub.report()
+    pub_code, pub_report = pub.finish(), pub.report()
     assert (sub_code, pub_code) == (0, 0) and pub_report["sent"] == count
     return report
 
@@ -238,7 +174,7 @@ def test_unreachable_router_is_one_clear_error(procs):
     port = free_port()  # nothing listens there
     proc = procs(*probe("sub", "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}",
                         "--set", "zenoh.connect_timeout_ms=300"))
-    code, report = proc.finish(timeout=30)
+    code, report = proc.finish(timeout=30), proc.report()
     err = "".join(proc.stderr)
     assert code == 2 and report is None
     assert f"cannot open a Zenoh client session (connect to tcp/127.0.0.1:{port})" in err
@@ -249,7 +185,7 @@ def test_bad_config_is_one_clear_error(procs, tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text("[zenoh]\nmode = 'server'\n")
     proc = procs(*probe("sub", "--config", str(path)))
-    code, _ = proc.finish(timeout=30)
+    code = proc.finish(timeout=30)
     err = "".join(proc.stderr)
     assert code == 2 and "zenoh.mode must be one of router, peer, client, got 'server'" in err
     assert "Traceback" not in err

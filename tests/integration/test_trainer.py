@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import signal
 import subprocess
 import sys
 import threading
@@ -33,63 +32,17 @@ from storage.lake import Lake
 from storage.registry import Registry
 from storage.registry_owner import RegistryClient, job_updates_key, trainer_job_key
 from tests.storage.registry_lake import WEAK, fit_on, make_lake
-from tests.helpers import free_port
+from tests.helpers import LogProc, free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-class Proc:
-    """A ``python -m services.cli ...`` subprocess whose JSON log lines on stderr are collected."""
-
-    def __init__(self, *args: str) -> None:
-        env = {k: v for k, v in os.environ.items() if not k.startswith("NEUROGAZE_")}
-        self.args = args
-        self.popen = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env, text=True,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        self.events: queue.Queue[dict[str, Any]] = queue.Queue()
-        self.stderr: list[str] = []
-        self.stdout: list[str] = []
-        for pipe, sink, parse in ((self.popen.stderr, self.stderr, True), (self.popen.stdout, self.stdout, False)):
-            threading.Thread(target=self._read, args=(pipe, sink, parse), daemon=True).start()
-
-    def _read(self, pipe: Any, sink: list[str], parse: bool) -> None:
-        for line in pipe:
-            sink.append(line)
-            if parse:
-                try:
-                    self.events.put(json.loads(line))
-                except json.JSONDecodeError:
-                    pass
-
-    def wait_for(self, event: str, timeout: float = 60.0, **match: Any) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.popen.poll() is not None and self.events.empty():
-                break
-            try:
-                line = self.events.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if line.get("event") == event and all(line.get(k) == v for k, v in match.items()):
-                return line
-        raise AssertionError(f"no {event!r} {match} from {self.args}:\n{''.join(self.stderr)[-4000:]}")
-
-    def stop(self) -> int:
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGTERM)
-        try:
-            return self.popen.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.popen.kill()
-            return self.popen.wait(10)
-
-
 @pytest.fixture
 def procs():
-    started: list[Proc] = []
+    started: list[LogProc] = []
 
-    def start(*args: str) -> Proc:
-        proc = Proc(*args)
+    def start(*args: str) -> LogProc:
+        proc = LogProc.neurogaze(*args)
         started.append(proc)
         return proc
 
@@ -114,13 +67,13 @@ def bus():
         s.close()
 
 
-def start_owner(procs: Any, lake: Path, site: str, endpoint: str, *extra: str) -> Proc:
+def start_owner(procs: Any, lake: Path, site: str, endpoint: str, *extra: str) -> LogProc:
     owner = procs("lake", "serve", "--lake", str(lake), "--site", site, "--listen", endpoint, *extra)
     owner.wait_for("ready")
     return owner
 
 
-def start_trainer(procs: Any, lake: Path, site: str, endpoint: str, name: str, *extra: str) -> Proc:
+def start_trainer(procs: Any, lake: Path, site: str, endpoint: str, name: str, *extra: str) -> LogProc:
     trainer = procs("trainer", "--lake", str(lake), "--site", site, "--connect", endpoint, "--name", name,
                     "--schedule", "", "--check-interval", "0.5", *extra)
     trainer.wait_for("ready")
