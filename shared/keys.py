@@ -44,6 +44,14 @@ __all__ = [
     "service_alive",
     "service_health",
     "all_services_alive",
+    "CATALOG_SERVICE",
+    "TRAINER_PREFIX",
+    "catalog_sql",
+    "catalog_index",
+    "catalog_registry",
+    "job_updates",
+    "trainer_job",
+    "is_trainer",
     "markdown_table",
 ]
 
@@ -98,10 +106,12 @@ STREAMS: tuple[StreamKey, ...] = (
               "end-effector pose Z of eq. 25"),
     StreamKey("session/events", "SessionEvent", "session", "all, recorder", _LOSSLESS,
               "session, phase and trial boundaries"),
-    StreamKey("model/announce", "ModelAnnouncement", "session, trainer", "decoder, recorder", _LOSSLESS,
-              "a new fitted model; decoders hot-swap"),
-    StreamKey("model/current", "ModelAnnouncement", "session, trainer (queryable)", "decoder, preprocessing (get)",
-              "query", "the model in use; a service (re)started mid-session fetches it"),
+    StreamKey("model/announce", "ModelAnnouncement", "session, catalog", "decoder, recorder", _LOSSLESS,
+              "a new fitted model (a session's, or a promotion); decoders hot-swap"),
+    StreamKey("model/current", "ModelAnnouncement", "catalog (queryable; the session while no catalog is up)",
+              "decoder, preprocessing (get)", "query",
+              "the model in use (a live session's, else the active subject's current one); a service "
+              "(re)started mid-session fetches it"),
     StreamKey("anchors", "Anchor", "session", "decoder, acquisition, recorder", _LOSSLESS,
               "a known point the person looks at for a window of samples (drift check); the decoder fuses it"),
 )
@@ -111,6 +121,16 @@ SERVICE_KEYS: tuple[StreamKey, ...] = (
               "present while the service runs; wait for it before a get"),
     StreamKey("@svc/<service>/health", "Health", "every service (queryable)", "get", "query",
               "rates, gaps, latency, model version"),
+    StreamKey("@svc/catalog/sql", "JSON", "catalog (queryable)", "recorder, session, trainer, lake sql (get)", "query",
+              "a read-only SQL query of the catalog"),
+    StreamKey("@svc/catalog/index", "JSON", "catalog (queryable)", "recorder, lake index (get)", "query",
+              "index finished session files (or the whole lake)"),
+    StreamKey("@svc/catalog/registry", "JSON", "catalog (queryable)", "trainer, retrain, models (get)", "query",
+              "the model registry: register, promote, jobs, scores"),
+    StreamKey("@svc/catalog/jobs/<job_id>", "JSON", "catalog", "retrain, trainer", "put",
+              "a retraining job's row each time its state changes"),
+    StreamKey("@svc/<trainer>/job", "JSON", "each trainer (queryable)", "catalog (get)", "query",
+              "a job offered to one trainer: it claims it and accepts, or refuses"),
 )
 
 _STREAM_NAMES = {row.stream for row in STREAMS}
@@ -234,6 +254,44 @@ def service_health(site: str, service: str) -> str:
 def all_services_alive(site: str) -> str:
     """Matches the liveliness token of every service of a site."""
     return f"{ROOT}/{check_site(site)}/@svc/*/alive"
+
+
+#: The catalog owner's service name (``services.catalog``): the one DuckDB writer and registry owner.
+CATALOG_SERVICE = "catalog"
+#: A trainer's service name is ``trainer`` or ``trainer-<suffix>`` (``trainer_<suffix>``, ``trainer.<suffix>``).
+TRAINER_PREFIX = "trainer"
+_TRAINER_NAME = re.compile(r"^trainer([-_.][A-Za-z0-9_.\-]+)?$")
+
+
+def catalog_sql(site: str) -> str:
+    """The catalog owner's SQL queryable: ``neurogaze/<site>/@svc/catalog/sql``."""
+    return f"{service_root(site, CATALOG_SERVICE)}/sql"
+
+
+def catalog_index(site: str) -> str:
+    """The catalog owner's indexing queryable: ``neurogaze/<site>/@svc/catalog/index``."""
+    return f"{service_root(site, CATALOG_SERVICE)}/index"
+
+
+def catalog_registry(site: str) -> str:
+    """The registry's queryable (on the catalog owner): ``neurogaze/<site>/@svc/catalog/registry``."""
+    return f"{service_root(site, CATALOG_SERVICE)}/registry"
+
+
+def job_updates(site: str, job_id: str = "*") -> str:
+    """A job's updates, ``neurogaze/<site>/@svc/catalog/jobs/<job_id>`` (``*``: every job)."""
+    chunk = job_id if job_id == "*" else check_service(job_id)
+    return f"{service_root(site, CATALOG_SERVICE)}/jobs/{chunk}"
+
+
+def trainer_job(site: str, trainer: str) -> str:
+    """Where a job is offered to one trainer: ``neurogaze/<site>/@svc/<trainer>/job``."""
+    return f"{service_root(site, trainer)}/job"
+
+
+def is_trainer(service: str) -> bool:
+    """Whether a service name is a trainer's (``trainer`` or ``trainer-<suffix>``)."""
+    return bool(_TRAINER_NAME.match(service))
 
 
 def markdown_table(site: str = "<site>") -> str:

@@ -54,3 +54,22 @@ def test_markdown_table_from_the_command_line():
     assert lines[0].startswith("| key |") and len(lines) == 2 + len(keys.STREAMS) + len(keys.SERVICE_KEYS)
     assert "| `neurogaze/lab1/eeg/raw` | EegBlock |" in out
     assert "`neurogaze/lab1/@svc/<service>/health` | Health" in out
+
+
+def test_the_catalog_and_trainer_keys_are_service_keys():
+    assert keys.catalog_sql("lab1") == "neurogaze/lab1/@svc/catalog/sql"
+    assert keys.catalog_index("lab1") == "neurogaze/lab1/@svc/catalog/index"
+    assert keys.catalog_registry("lab1") == "neurogaze/lab1/@svc/catalog/registry"
+    assert keys.job_updates("lab1") == "neurogaze/lab1/@svc/catalog/jobs/*"
+    assert keys.job_updates("lab1", "0123abcd") == "neurogaze/lab1/@svc/catalog/jobs/0123abcd"
+    assert keys.trainer_job("lab1", "trainer-a") == "neurogaze/lab1/@svc/trainer-a/job"
+    everything = zenoh.KeyExpr(keys.all_streams("lab1"))
+    for k in (keys.catalog_sql("lab1"), keys.job_updates("lab1", "x1"), keys.trainer_job("lab1", "trainer")):
+        assert not everything.intersects(zenoh.KeyExpr(k))  # the recorder's subscription never sees them
+    with pytest.raises(keys.KeyExprError):
+        keys.job_updates("lab1", "a/b")
+
+
+def test_trainer_names():
+    assert keys.is_trainer("trainer") and keys.is_trainer("trainer-a") and keys.is_trainer("trainer-lab.host-12")
+    assert not keys.is_trainer("trainers") and not keys.is_trainer("catalog") and not keys.is_trainer("decoder-trainer")
