@@ -14,7 +14,11 @@ acquisition service can load :mod:`storage.replay` without DuckDB):
 * :mod:`storage.facts`, :mod:`storage.catalog`: the catalog rows of a file; :class:`Catalog`
   (migrations in ``storage/migrations``, indexing, read-only SQL); :mod:`storage.queries`, the
   named example queries.
-* :mod:`storage.owner`: the catalog owner over Zenoh and its client.
+* :mod:`storage.owner`: :class:`CatalogClient`, the client of the catalog owner (the ``catalog``
+  service, ``services.catalog``) over Zenoh.
+* :mod:`storage.registry`: the model registry's tables and model files (:class:`Registry`), and
+  :mod:`storage.registry.client`, its client over Zenoh; :mod:`storage.retraining`: which recorded
+  sessions a retraining job reads, and their samples.
 * :mod:`storage.export`: BDF, CSV and Parquet export; :mod:`storage.replay`: a session file as an
   acquisition source.
 

@@ -6,7 +6,7 @@ rebuilt at any time (``neurogaze lake index --rebuild``).
 
 DuckDB lets one process hold a file for writing and then refuses every other process, readers
 included ("Could not set lock on file"; several read-only processes may share it).  Hence: one
-*catalog owner* (``neurogaze lake serve``, :mod:`storage.owner`) opens it read-write and answers
+*catalog owner* (``neurogaze lake serve``, :mod:`services.catalog`; clients: :mod:`storage.owner`) opens it read-write and answers
 SQL and index requests over Zenoh; without an owner, a command opens it itself, read-only for
 queries.  A second writer gets :class:`CatalogLocked`, naming the process that holds the file.
 

@@ -343,33 +343,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from shared.service.bus import BusError
-    from shared.service.config import ConfigError, config_from_args
-    from shared.service.shell import Service
-    from storage.catalog import Catalog
-    from storage.lake import LakeError, lake_from_section
-    from storage.owner import OWNER_SERVICE, CatalogOwner
+    from services.catalog.__main__ import run_args
 
-    try:
-        config = config_from_args(args, {"lake.catalog": args.catalog})
-        lake = lake_from_section(config.section("lake"), args.lake)
-        with Catalog(lake.catalog, external_access=False) as catalog:
-            report = catalog.index(lake)
-            with Service(OWNER_SERVICE, config) as service:
-                service.log.info("catalog", extra={"path": str(lake.catalog), "lake": str(lake.root),
-                                                   **{k: v for k, v in report.to_dict().items() if k != "partial"},
-                                                   "partial": len(report.partial)})
-                owner = CatalogOwner(service, catalog, lake, max_rows=int(config.section("lake")["max_rows"]))
-                from storage.registry_owner import serve_registry  # the catalog's one writer serves the registry too
-
-                registry = serve_registry(service, catalog, lake)
-                try:
-                    return service.run()
-                finally:
-                    registry.close()
-                    owner.close()
-    except (ConfigError, BusError, LakeError) as exc:
-        raise UserError(str(exc)) from None
+    return int(run_args(args, prog="neurogaze lake"))
 
 
 # --- registration -------------------------------------------------------------------------------------
@@ -397,11 +373,10 @@ def register(subparsers: Any) -> None:
     sub = lake.add_subparsers(dest="lake_command", metavar="COMMAND")
     sub.required = True
 
-    p = sub.add_parser("serve", help="run the catalog owner: hold the catalog, answer SQL and index requests over Zenoh")
-    _lake_arguments(p, zenoh=False)
-    from shared.service.config import add_config_arguments
+    from services.catalog.__main__ import parser as catalog_parser
 
-    add_config_arguments(p)
+    p = sub.add_parser("serve", parents=[catalog_parser()], add_help=False,
+                       help="run the catalog owner: hold the catalog, answer SQL and index requests over Zenoh")
     p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("index", help="(re)build the catalog from the lake's MCAP files")

@@ -251,15 +251,11 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
                 first_decoded[msg.model_version] = msg.header.sample_index
                 decoded_seen.notify_all()
 
-    current: dict[str, Any] = {"msg": None}
+    # Services (re)started mid-session fetch the model in use from model/current: the catalog owner
+    # answers with the session's announced model; without one, this session does.
+    from shared.live.current_model import CurrentModelFallback
 
-    def on_current(query: Any) -> None:
-        msg = current["msg"]
-        if msg is not None:
-            query.reply(keys.model_current(site), messages.encode(msg), encoding=message_encoding(messages.ModelAnnouncement))
-
-    # Services (re)started mid-session fetch the model in use here.
-    model_queryable = svc.session.declare_queryable(keys.model_current(site), on_current)
+    current = CurrentModelFallback(svc.session, site)
     events = svc.publisher(keys.session_events(site), messages.SessionEvent)
     announce = svc.publisher(keys.model_announce(site), messages.ModelAnnouncement)
     for stream in ("eeg", "emg", "tracker"):
@@ -363,7 +359,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
         trained_on = str(model.provenance.get("session", session_id)) if opts.model else session_id
         msg, version = announcement(model, subject=opts.subject, session_id=trained_on)
         msg.header.session_id = session_id
-        current["msg"] = msg
+        current.set(msg)
         report["model"] = {"version": version, "order": model.system.order, "channels": model.selected_channels,
                            "components": model.pca.n_components, "inputs": model.config.inputs}
         _progress(f"model {version}: order {model.system.order}, {len(model.selected_channels)} channels, "
@@ -413,7 +409,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
         event(messages.EventKind.PHASE_END, phase="test", detail_json=json.dumps(detail))
     finally:
         event(messages.EventKind.SESSION_END)
-        model_queryable.undeclare()
+        current.close()
     report["duration_s"] = round(time.monotonic() - t_start, 2)
     return report
 
@@ -546,7 +542,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise UserError(str(exc)) from None
         lake_flag = ["--lake", args.lake] if args.lake else []
         commands["recorder"] = [python, "-m", "services.recorder", *common, *lake_flag]
-        commands["catalog"] = [python, "-m", "services.cli", "lake", "serve", *common, *lake_flag]
+        commands["catalog"] = [python, "-m", "services.catalog", *common, *lake_flag]
     services = [n for n in commands if n != "router"]
     logs_dir = Path(args.keep_logs) if args.keep_logs else None
     if logs_dir:

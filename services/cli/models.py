@@ -62,7 +62,7 @@ def _through_owner(args: argparse.Namespace, config: Any, fn: Callable[[Any], An
     from shared.service.bus import BusError, ZenohSettings, open_session
     from shared.service.config import ConfigError
     from storage.lake import LakeError
-    from storage.registry_owner import RegistryClient
+    from storage.registry.client import RegistryClient
 
     try:
         session = open_session(ZenohSettings.from_config(config))

@@ -42,7 +42,8 @@ def run(svc: Service, args: argparse.Namespace) -> int:
 
     from services.trainer.core import TrainerCore, TrainerOptions
     from storage.lake import LakeError, lake_from_section
-    from storage.registry_owner import RegistryClient, is_trainer, trainer_job_key
+    from shared.keys import is_trainer, trainer_job as trainer_job_key
+    from storage.registry.client import RegistryClient
 
     cfg = svc.config.section("trainer")
     if not is_trainer(svc.name):

@@ -113,13 +113,14 @@ ROLES: Mapping[str, Access] = {
                       watch=("@svc/*/alive",), query=("@svc/*/health", "@svc/catalog/sql")),
     # Everything of the site goes into the session file; finished files go to the catalog owner.
     "recorder": Access(subscribe=("**",), query=("@svc/catalog/index",), watch=("@svc/catalog/alive",)),
-    # The catalog owner also keeps the model registry (storage/registry_owner.py): it serves the
+    # The catalog owner also keeps the model registry (services/catalog/registry.py): it serves the
     # registry and the current model, announces promotions, tells job changes and offers jobs to the
-    # trainers it sees alive.
+    # trainers it sees alive.  It asks model/current once at start (a live session answers while no
+    # owner is up, so an owner started mid-session learns the session's model).
     "catalog": Access(serve=("@svc/catalog/sql", "@svc/catalog/index", "@svc/catalog/registry", "model/current"),
                       publish=("model/announce", "@svc/catalog/jobs/*"),
                       subscribe=("session/events", "model/announce"),
-                      query=("@svc/*/job",), watch=("@svc/*/alive",)),
+                      query=("@svc/*/job", "model/current"), watch=("@svc/*/alive",)),
     # A retraining worker (services/trainer): offered jobs on its own queryable, the registry through
     # the owner, job changes; it reads the session files from the lake folder, not the bus.  In a
     # locked-down deployment it runs under its role's name, ``trainer``.

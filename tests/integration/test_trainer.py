@@ -31,7 +31,7 @@ from shared.service import ZenohSettings, open_session, wait_for_services
 from storage.catalog import Catalog
 from storage.lake import Lake
 from storage.registry import Registry
-from storage.registry_owner import RegistryClient, job_updates_key, trainer_job_key
+from storage.registry.client import RegistryClient
 from tests.storage.registry_lake import WEAK, fit_on, make_lake
 from tests.helpers import free_port
 
@@ -186,7 +186,7 @@ def finished_jobs(session: Any, site: str) -> queue.Queue[dict[str, Any]]:
         if job["state"] in ("done", "failed"):
             out.put(job)
 
-    session.declare_subscriber(job_updates_key(site), on_update)
+    session.declare_subscriber(keys.job_updates(site), on_update)
     return out
 
 
@@ -326,7 +326,7 @@ def test_one_job_offered_to_both_trainers_at_once_is_taken_by_exactly_one(procs,
         def offer(name: str) -> None:
             go.wait()
             payload = json.dumps({"job": job.to_dict()}).encode()
-            for reply in session.get(trainer_job_key(site, name), payload=payload, timeout=30):
+            for reply in session.get(keys.trainer_job(site, name), payload=payload, timeout=30):
                 if reply.ok is not None:
                     answers[name] = json.loads(reply.ok.payload.to_bytes())
 

@@ -13,10 +13,8 @@ from shared.model_file import dumps_model
 from storage.catalog import Catalog, ReadOnlyError
 from storage.lake import Lake
 from storage.registry import PromotionConflict, Registry, RegistryError, mean_metrics, model_announcement
-from storage.registry_owner import SiteModelState, is_trainer
 from tests.storage.lake_helpers import fitted_model
 
-E = messages.EventKind
 
 
 @pytest.fixture
@@ -196,22 +194,3 @@ def test_an_announcement_carries_the_registered_bytes_unchanged(registry):
     msg = model_announcement(registry.model_bytes(entry.model_version), subject="B", trained_on_session="s1")
     model, version = model_from_announcement(messages.decode(messages.ModelAnnouncement, messages.encode(msg)))
     assert version == entry.model_version and bytes(msg.model) == payload and model.system.order == entry.model_order
-
-
-def test_site_state_decides_what_model_current_answers_and_what_is_announced():
-    state = SiteModelState()
-    assert state.answers_unparametrised() and state.announces_for("B")  # nothing known yet
-    state.on_event(E.SESSION_START, "s1", "A")
-    assert state.active_subject == "A" and not state.announces_for("B") and state.announces_for("A")
-    state.on_announcement("s1", own=False)  # the session announced its own calibrated model
-    assert not state.answers_unparametrised()
-    state.on_event(E.SESSION_END, "s1", "")
-    assert state.answers_unparametrised() and state.active_subject == "A"
-    state.on_event(E.SESSION_START, "s2", "B")
-    state.on_announcement("s2", own=True)  # a promotion of ours during the session is not the session's
-    assert state.answers_unparametrised()
-
-
-def test_trainer_names():
-    assert is_trainer("trainer") and is_trainer("trainer-a") and is_trainer("trainer-lab.host-12")
-    assert not is_trainer("trainers") and not is_trainer("catalog") and not is_trainer("decoder-trainer")
