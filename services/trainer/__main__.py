@@ -10,11 +10,11 @@ as the owner's).  Every ``[trainer] check_interval_s`` it checks the schedule an
 the jobs they call for (several trainers noticing the same slot or drift submit one job between them).
 
 Jobs reach a trainer only as offers from the owner's dispatcher, a query to this trainer's queryable
-``neurogaze/<site>/@svc/<name>/job``.  With a free slot (``[trainer] slots``) the trainer claims the
-job at the registry and, if the claim succeeds, answers ``{"accepted": true}`` and runs it on a
-thread of its own; otherwise it answers ``{"accepted": false, "reason": "busy" | "taken"}``.  Offers
-are received on one worker thread (never on Zenoh's), so claiming, which is itself a query, does not
-block Zenoh.  Stopping (SIGINT/SIGTERM) fails the jobs still running, with that reason.
+``neurogaze/<site>/@svc/<name>/job``, answered by :class:`services.trainer.jobs.JobOffers`: with a
+free slot (``[trainer] slots``) the trainer claims the job at the registry and, if the claim
+succeeds, answers ``{"accepted": true}`` and runs it on a thread of its own; otherwise it answers
+``{"accepted": false, "reason": "busy" | "taken"}``.  Stopping (SIGINT/SIGTERM) fails the jobs still
+running, with that reason.
 
 Health counters: ``jobs_accepted``, ``jobs_refused_busy``, ``jobs_taken_elsewhere``, ``jobs_done``,
 ``jobs_failed``, ``jobs_promoted``, ``jobs_submitted``, ``checks``.
@@ -23,9 +23,7 @@ Health counters: ``jobs_accepted``, ``jobs_refused_busy``, ``jobs_taken_elsewher
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import threading
 from typing import TYPE_CHECKING, Any
 
 from shared.service.config import add_config_arguments
@@ -38,15 +36,14 @@ __all__ = ["parser", "run", "run_args", "main"]
 
 def run(svc: Service, args: argparse.Namespace) -> int:
     """The trainer's body: serve offers, check schedule and drift, run jobs, until stopped."""
-    import zenoh
-
     from services.trainer.core import TrainerCore, TrainerOptions
+    from services.trainer.jobs import JobOffers
+    from shared import keys
     from storage.lake import LakeError, lake_from_section
-    from shared.keys import is_trainer, trainer_job as trainer_job_key
     from storage.registry.client import RegistryClient
 
     cfg = svc.config.section("trainer")
-    if not is_trainer(svc.name):
+    if not keys.is_trainer(svc.name):
         print(f"trainer: error: a trainer's name is 'trainer' or 'trainer-<suffix>', got {svc.name!r}", file=sys.stderr)
         return 2
     try:
@@ -61,74 +58,8 @@ def run(svc: Service, args: argparse.Namespace) -> int:
     assert session is not None
     client = RegistryClient(session, svc.site, timeout=60.0)
     core = TrainerCore(svc.name, client, lake, options, log=svc.log)
-    running: dict[str, threading.Thread] = {}
-    lock = threading.Lock()
-
-    def work(job: Any) -> None:
-        try:
-            ended = core.run_job(job)
-            svc.stats.count("jobs_done" if ended.state == "done" else "jobs_failed")
-            if ended.outcome == "promoted":
-                svc.stats.count("jobs_promoted")
-            svc.log.info("job ended", extra={"job": job.job_id, "state": ended.state, "outcome": ended.outcome,
-                                             "candidate": ended.candidate_version, "error": ended.error,
-                                             "seconds": ended.seconds})
-        except Exception as exc:  # the owner unreachable at the end: its liveliness watch fails the job
-            svc.stats.count("jobs_failed")
-            svc.log.error("job could not be ended", extra={"job": job.job_id, "error": str(exc)})
-        finally:
-            with lock:
-                running.pop(job.job_id, None)
-
-    def answer(query: Any) -> None:
-        def reply(data: dict[str, Any]) -> None:
-            query.reply(str(query.key_expr), json.dumps(data).encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
-
-        try:
-            offer = json.loads(query.payload.to_bytes()) if query.payload is not None else {}
-            job_id = str((offer.get("job") or {}).get("job_id") or "")
-            if not job_id:
-                reply({"accepted": False, "reason": "no job in the offer"})
-                return
-            with lock:
-                busy = len(running) >= slots
-            if busy:
-                svc.stats.count("jobs_refused_busy")
-                reply({"accepted": False, "reason": "busy"})
-                return
-            job = client.claim(job_id, svc.name)
-            if job is None:
-                svc.stats.count("jobs_taken_elsewhere")
-                reply({"accepted": False, "reason": "taken"})
-                return
-            thread = threading.Thread(target=work, args=(job,), name=f"job {job_id}", daemon=True)
-            with lock:
-                running[job_id] = thread
-            thread.start()
-            svc.stats.count("jobs_accepted")
-            svc.log.info("job accepted", extra={"job": job_id, "subject": job.subject, "inputs": job.inputs,
-                                                "trigger": job.trigger_kind})
-            reply({"accepted": True, "trainer": svc.name})
-        except Exception as exc:  # a bad offer or an unreachable owner: refuse, and keep serving
-            svc.log.warning("offer refused", extra={"error": str(exc)})
-            try:
-                reply({"accepted": False, "reason": f"error: {exc}"})
-            except Exception:
-                pass
-        finally:
-            query.drop()
-
-    offers = session.declare_queryable(trainer_job_key(svc.site, svc.name), zenoh.handlers.FifoChannel(64))
-
-    def serve() -> None:
-        while True:
-            try:
-                query = offers.handler.recv()
-            except Exception:  # undeclared: the trainer is stopping
-                return
-            answer(query)
-
-    threading.Thread(target=serve, name="trainer offers", daemon=True).start()
+    offers = JobOffers(session, svc.site, svc.name, client, core.run_job, slots=slots, stats=svc.stats,
+                       log=svc.log).start()
     svc.ready()
     svc.log.info("trainer ready", extra={"lake": str(lake.root), "schedule": options.schedule, "slots": slots,
                                          "subjects": list(options.subjects), "check_interval_s": interval})
@@ -147,17 +78,7 @@ def run(svc: Service, args: argparse.Namespace) -> int:
         except Exception as exc:  # the owner restarting, a lake file being written: next round
             svc.log.warning("check failed", extra={"error": str(exc)})
         svc.stopping.wait(interval)
-    try:
-        offers.undeclare()
-    except Exception:
-        pass
-    with lock:
-        left = list(running)
-    for job_id in left:
-        try:
-            client.finish(job_id, "failed", trainer=svc.name, error=f"trainer {svc.name} stopped while running the job")
-        except Exception:
-            pass
+    offers.stop(f"trainer {svc.name} stopped while running the job")
     return 0
 
 

@@ -1,7 +1,7 @@
 """What a trainer does, apart from the bus: check the schedule and drift, and run one retraining job.
 
 :class:`TrainerCore` works against a registry API: the :class:`storage.registry.Registry` itself
-(in-process, as in the tests) or :class:`storage.registry_owner.RegistryClient` (over Zenoh, as in
+(in-process, as in the tests) or :class:`storage.registry.client.RegistryClient` (over Zenoh, as in
 the service); both have the same methods.  Time comes from an injectable ``clock`` (seconds since the
 epoch), so the schedule is tested by driving the clock, not by waiting.
 
@@ -9,7 +9,8 @@ A job (:meth:`TrainerCore.run_job`):
 
 1. plans its data (:func:`storage.retraining.plan_training`): the calibration trials of the subject's
    newest sessions train, the test phases of the newest sessions judge;
-2. fits the candidate with the job's hyper-parameters (Section II of the paper);
+2. fits the candidate with the job's hyper-parameters (Section II of the paper,
+   :func:`services.trainer.training.fit_candidate`);
 3. scores the candidate and the current model on the held-out test phases (eqs. 26-27);
 4. registers the candidate, whatever the outcome (the registry keeps every fitted model);
 5. promotes it only if it beats the current model (:func:`services.trainer.policy.promotion_decision`),
@@ -39,16 +40,14 @@ from shared.model_file import dumps_model, loads_model
 from shared.pipeline import AcceptanceRule
 from storage.lake import Lake
 from storage.registry import INPUTS, Job, ModelEntry, PromotionConflict, mean_metrics
+from services.trainer.training import CandidateRefused, fit_candidate, score_model
 from storage.retraining import (
-    CandidateRefused,
     RetrainError,
     RetrainOptions,
     SessionInfo,
-    fit_candidate,
     load_segments,
     pipeline_config,
     plan_training,
-    score_model,
     subject_sessions,
 )
 
@@ -100,7 +99,7 @@ class TrainerOptions:
 
 
 def score_rows(version: str, scores: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per-segment scores (:func:`storage.retraining.score_model`) as ``model_scores`` rows."""
+    """Per-segment scores (:func:`services.trainer.training.score_model`) as ``model_scores`` rows."""
     return [{"model_version": version, "session_id": s["session_id"], "phase": s["phase"], "trial": s["trial"],
              "axis": ax, "cc": s["cc"][ax], "rmse_m": s["rmse_cm"][ax] / 100.0} for s in scores for ax in AXES]
 
@@ -120,7 +119,7 @@ class TrainerCore:
     name
         The trainer's service name (recorded as who ran a job and who asked for it).
     api
-        The registry: :class:`storage.registry.Registry` or :class:`storage.registry_owner.RegistryClient`.
+        The registry: :class:`storage.registry.Registry` or :class:`storage.registry.client.RegistryClient`.
     lake
         The lake whose session files the jobs read (the same folder as the catalog owner's).
     options

@@ -3,7 +3,7 @@
 Sessions are the synthetic subject's, recorded through the recorder's logic
 (:func:`storage.synthetic_sessions.record_session`): a calibration phase of two 20 s trials and a
 15 s test, at month 0 and month 2 (the cap put on again).  Models are fitted the way a trainer does
-(:mod:`storage.retraining`); a *weak* model keeps one principal component (``variance=0.3``), which
+(:mod:`storage.retraining`, :mod:`services.trainer.training`); a *weak* model keeps one principal component (``variance=0.3``), which
 on these sessions scores far below the paper's defaults (held-out CC about 0.5 against 0.8), so a
 comparison between the two is decided by the data, not by chance.
 """
@@ -13,11 +13,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from services.trainer.training import fit_candidate
 from shared.model_file import dumps_model
 from storage.catalog import Catalog
 from storage.lake import Lake
 from storage.registry import Registry
-from storage.retraining import RetrainOptions, fit_candidate, load_segments, pipeline_config, plan_training, subject_sessions
+from storage.retraining import RetrainOptions, load_segments, pipeline_config, plan_training, subject_sessions
 from storage.synthetic_sessions import SessionSpec, record_session
 
 __all__ = ["T0", "DAY_NS", "WEAK", "make_lake", "fit_on", "add_session"]
