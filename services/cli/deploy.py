@@ -25,7 +25,8 @@ from services.cli import UserError
 __all__ = ["register", "run_certs", "run_acl", "run_verify", "render_layout_files"]
 
 #: Services that deploy/systemd has a unit for (the router's unit reads /etc/neurogaze/router.json5 itself).
-_UNIT_ROLES = ("acquisition", "preprocessing", "decoder", "controller", "simulator", "liveview")
+_UNIT_ROLES = ("acquisition", "preprocessing", "decoder", "controller", "simulator", "liveview", "recorder", "catalog",
+               "trainer")
 
 _ROLE_HELP = "the roles of a host, e.g. --role lab2=acquisition+recorder (default: deploy/README.md's layout)"
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import configparser
+import importlib
 import importlib.util
 import json
 import re
@@ -29,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
 ROLES = {
     "amplifier": ("10.200.0.1", ("router", "acquisition")),
-    "compute": ("10.200.0.2", ("router", "preprocessing", "decoder")),
+    "compute": ("10.200.0.2", ("router", "preprocessing", "decoder", "catalog", "recorder", "trainer")),
     "robot": ("10.200.0.3", ("router", "controller", "simulator")),
 }
 PREFIX = "/opt/neurogaze"  # where deploy/README.md installs the checkout and its .venv
@@ -142,8 +143,12 @@ def test_unit_commands_parse_their_flags():
             args = parser().parse_args(words[3:])
             assert args.config == env["NEUROGAZE_CONFIG"] and args.port == 8765
         else:
-            # The five services take exactly the service shell's flags (shared.service.service_parser).
-            args = service_parser(words[2].removeprefix("services.")).parse_args(words[3:])
+            # A service with flags of its own (recorder, catalog, trainer) has a parser() for them; the
+            # five real-time services take exactly the service shell's (shared.service.service_parser).
+            module = importlib.import_module(f"{words[2]}.__main__")
+            own = getattr(module, "parser", None)
+            p = own() if own is not None else service_parser(words[2].removeprefix("services."))
+            args = p.parse_args(words[3:])
             assert args.config == env["NEUROGAZE_CONFIG"]
 
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import configparser
+import importlib
+import importlib.util
 import json
 import os
 import stat
@@ -15,7 +18,7 @@ from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from shared import keys
-from shared.security.layout import EXAMPLE_ADDRESSES, Layout, parse_hosts
+from shared.security.layout import DEFAULT_HOST_ROLES, EXAMPLE_ADDRESSES, Layout, parse_hosts
 from shared.security.pki import common_name, load_certificate, verify_issued_by
 from shared.security.policy import ROLES, render_env, render_router_config
 from shared.service.config import load_config
@@ -212,3 +215,51 @@ def test_systemd_drop_ins_name_files_the_hosts_have():
         role = conf.parent.name.removeprefix("neurogaze-").removesuffix(".service.d")
         assert role in roles and (ROOT / "deploy" / "systemd" / f"neurogaze-{role}.service").is_file(), conf
         assert f"NEUROGAZE_ZENOH_CONFIG_FILE=/etc/neurogaze/security/{role}.json5" in conf.read_text()
+
+
+def _unit_section(path: Path, section: str) -> configparser.SectionProxy:
+    parser = configparser.ConfigParser(strict=False, interpolation=None, delimiters=("=",))
+    parser.optionxform = str  # systemd keys are case-sensitive
+    parser.read(path)
+    return parser[section]
+
+
+def test_each_unit_runs_an_existing_module_under_a_role_of_the_acl_table_on_its_host():
+    """Every service unit of deploy/systemd runs ``python -m services.<name>`` (a module that exists),
+    under a service name that is a role of the access-control table, on the host whose target wants it;
+    its security drop-in gives it that role's file."""
+    systemd = ROOT / "deploy" / "systemd"
+    wanted_by = {}
+    for target in systemd.glob("neurogaze-*.target"):
+        host = target.stem.removeprefix("neurogaze-")
+        for unit in _unit_section(target, "Unit")["Wants"].split():
+            wanted_by[unit] = host
+    units = [p for p in sorted(systemd.glob("neurogaze-*.service")) if p.stem != "neurogaze-router"]
+    assert {"neurogaze-catalog", "neurogaze-recorder", "neurogaze-trainer"} <= {p.stem for p in units}
+    for path in units:
+        # The unit's own Environment= lines fill its ${VARIABLES} (configparser keeps only the last one).
+        env = dict(line.removeprefix("Environment=").split("=", 1) for line in path.read_text().splitlines()
+                   if line.startswith("Environment="))
+        words = [env.get(w[2:-1], w) if w.startswith("${") else w
+                 for w in _unit_section(path, "Service")["ExecStart"].split()]
+        assert words[1:2] == ["-m"] and words[2].startswith("services."), path
+        module = words[2]
+        assert importlib.util.find_spec(f"{module}.__main__") is not None, f"{path.name}: no module {module}"
+        main = importlib.import_module(f"{module}.__main__")
+        args = main.parser().parse_args(words[3:]) if hasattr(main, "parser") else None
+        if args is not None and hasattr(args, "name"):
+            # A service that names itself (the trainer's default is trainer-<host>-<pid>, no role's
+            # name): the unit must give it its role's name.
+            assert args.name, f"{path.name} runs {module} without --name: it would not be a role access control knows"
+            role = args.name
+        else:
+            role = module.removeprefix("services.")
+        assert role in ROLES, f"{path.name} runs as {role!r}, not a role of shared/security/policy.py"
+        host = wanted_by.get(path.name)
+        if host is not None:
+            assert role in DEFAULT_HOST_ROLES[host], f"{path.name} (role {role}) is wanted by the {host} target"
+            assert (ROOT / "deploy" / "security" / host / f"{role}.json5").is_file()
+        else:  # an optional unit (the live view): still a role some host runs
+            assert any(role in roles for roles in DEFAULT_HOST_ROLES.values()), path.name
+        drop_in = ROOT / "deploy" / "security" / "systemd" / f"{path.name}.d" / "security.conf"
+        assert f"NEUROGAZE_ZENOH_CONFIG_FILE=/etc/neurogaze/security/{role}.json5" in drop_in.read_text(), drop_in
