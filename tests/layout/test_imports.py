@@ -9,6 +9,11 @@
 ``KNOWN`` lists the imports that break a rule today (none since the command moved from ``shared/cli``
 to ``services/cli``): the test fails on any import that breaks a rule and is not listed, and on a
 listed one that is gone (so the list only shrinks).
+
+A service is a thin shell: every ``services/<name>/__main__.py`` is at most :data:`MAX_MAIN_LINES`
+lines of wiring.  ``LONG_MAINS`` lists the ones still longer, each with its length today; like
+``KNOWN``, it only shrinks: the test fails on a file longer than its entry allows, on a new long one,
+and on an entry whose file now fits (remove it then).
 """
 
 from __future__ import annotations
@@ -19,6 +24,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 KNOWN: set[tuple[str, str]] = set()
+
+MAX_MAIN_LINES = 200
+#: Services whose ``__main__.py`` is being trimmed to MAX_MAIN_LINES (issue 17: their library code
+#: moves out), with the most lines each may have until then.  Shrinking only: drop an entry once its
+#: file fits.
+LONG_MAINS: dict[str, int] = {"acquisition": 212, "decoder": 250, "recorder": 261, "liveview": 211}
 
 
 def _imports(path: Path) -> list[str]:
@@ -82,3 +93,11 @@ def test_the_rule_sees_lazy_imports(tmp_path):
     assert _breaks("shared.x", "storage.lake") and _breaks("storage.x", "services.decoder")
     assert _breaks("services.decoder.core", "services.recorder") and not _breaks("services.cli", "services.recorder")
     assert not _breaks("services.trainer", "storage.retraining") and not _breaks("shared.x", "shared.y")
+
+
+def test_every_service_main_is_a_thin_shell():
+    lengths = {p.parent.name: len(p.read_text().splitlines()) for p in sorted((ROOT / "services").glob("*/__main__.py"))}
+    too_long = {name: n for name, n in lengths.items() if n > LONG_MAINS.get(name, MAX_MAIN_LINES)}
+    assert not too_long, f"services/<name>/__main__.py over {MAX_MAIN_LINES} lines (or over its LONG_MAINS entry): {too_long}"
+    fits = sorted(name for name in LONG_MAINS if lengths.get(name, 0) <= MAX_MAIN_LINES)
+    assert not fits, f"now at most {MAX_MAIN_LINES} lines, remove from LONG_MAINS: {fits}"
