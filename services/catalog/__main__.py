@@ -32,29 +32,27 @@ NAME = keys.CATALOG_SERVICE
 __all__ = ["NAME", "parser", "run", "run_args", "main"]
 
 
-def run(svc: Service, args: argparse.Namespace, *, prog: str = NAME) -> int:
-    """The owner's body: open and index the catalog, serve it and the registry until stopped."""
+def run(svc: Service, args: argparse.Namespace, *, catalog: Any, lake: Any, report: Any = None,
+        prog: str = NAME) -> int:
+    """The owner's body: serve the open ``catalog`` of ``lake`` and the registry until stopped."""
     from services.catalog.owner import CatalogOwner
     from services.catalog.registry import serve_registry
-    from storage.catalog import Catalog
-    from storage.lake import LakeError, lake_from_section
+    from storage.lake import LakeError
 
+    if report is not None:
+        svc.log.info("catalog", extra={"path": str(lake.catalog), "lake": str(lake.root),
+                                       **{k: v for k, v in report.to_dict().items() if k != "partial"},
+                                       "partial": len(report.partial)})
     try:
-        lake = lake_from_section(svc.config.section("lake"), getattr(args, "lake", None))
-        with Catalog(lake.catalog, external_access=False) as catalog:
-            report = catalog.index(lake)
-            svc.log.info("catalog", extra={"path": str(lake.catalog), "lake": str(lake.root),
-                                           **{k: v for k, v in report.to_dict().items() if k != "partial"},
-                                           "partial": len(report.partial)})
-            owner = CatalogOwner(svc, catalog, lake, max_rows=int(svc.config.section("lake")["max_rows"]))
+        owner = CatalogOwner(svc, catalog, lake, max_rows=int(svc.config.section("lake")["max_rows"]))
+        try:
+            registry = serve_registry(svc, catalog, lake)  # the catalog's one writer serves the registry too
             try:
-                registry = serve_registry(svc, catalog, lake)  # the catalog's one writer serves the registry too
-                try:
-                    return svc.run()
-                finally:
-                    registry.close()
+                return svc.run()
             finally:
-                owner.close()
+                registry.close()
+        finally:
+            owner.close()
     except LakeError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -75,11 +73,30 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_args(args: argparse.Namespace, *, prog: str = NAME) -> int:
-    """Run the owner for flags already parsed by :func:`parser`; errors are said as ``<prog>: error: ...``."""
-    from shared.service import run_service
+    """Run the owner for flags already parsed by :func:`parser`; errors are said as ``<prog>: error: ...``.
 
-    return run_service(prog, lambda svc, a: run(svc, a, prog=prog), args, overrides=_overrides,
-                       name_of=lambda _config: NAME)
+    The catalog is opened and brought up to date before the service joins the bus, so a second owner
+    (the catalog held by another process) exits without ever appearing on it.
+    """
+    from shared.service import run_service
+    from shared.service.config import ConfigError, config_from_args
+    from storage.catalog import Catalog
+    from storage.lake import LakeError, lake_from_section
+
+    try:
+        lake = lake_from_section(config_from_args(args, _overrides(args)).section("lake"), args.lake)
+        catalog = Catalog(lake.catalog, external_access=False)
+    except (ConfigError, LakeError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    with catalog:
+        try:
+            report = catalog.index(lake)
+        except LakeError as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            return 2
+        return run_service(prog, lambda svc, a: run(svc, a, catalog=catalog, lake=lake, report=report, prog=prog),
+                           args, overrides=_overrides, name_of=lambda _config: NAME)
 
 
 def main(argv: list[str] | None = None) -> int:
