@@ -204,7 +204,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
     from shared.live.session import IndexedCollector, fit_from_trials, score_test, trial_from
     from shared.model_file import ModelFileError, load_model, save_model
     from shared.pipeline import PipelineConfig
-    from shared.service import QueuePolicy, message_encoding, wait_for_services
+    from shared.service import QueuePolicy, wait_for_services
 
     site = svc.site
     experiment = opts.experiment
