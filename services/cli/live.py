@@ -139,7 +139,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise UserError(str(exc)) from None
         lake_flag = ["--lake", args.lake] if args.lake else []
         commands["recorder"] = [python, "-m", "services.recorder", *common, *lake_flag]
-        commands["catalog"] = [python, "-m", "services.cli", "lake", "serve", *common, *lake_flag]
+        commands["catalog"] = [python, "-m", "services.catalog", *common, *lake_flag]
     services = [n for n in commands if n != "router"]
     logs_dir = Path(args.keep_logs) if args.keep_logs else None
     if logs_dir:

@@ -14,7 +14,7 @@ from services.trainer.core import TrainerCore, TrainerOptions
 from services.trainer.policy import CronSchedule, DriftPolicy, PromotionPolicy, drift_decision, promotion_decision
 from storage.catalog import Catalog
 from storage.registry import Registry
-from tests.storage.registry_lake import add_session, fit_on, make_lake
+from tests.integration.registry_lake import add_session, fit_on, make_lake
 
 
 class Clock:

@@ -1,11 +1,11 @@
-"""The registry on the bus: the catalog owner answers registry requests, hands jobs to trainers, and
-serves and announces each subject's current model.
+"""The registry on the bus: the catalog owner answers registry requests, hands jobs to trainers, and is
+the one answer to ``model/current``.
 
-DuckDB lets one process write the catalog, so the registry's owner is the catalog owner
-(``neurogaze lake serve``): :class:`RegistryOwner` attaches to its service.  Everyone else (trainers
-on any host, ``neurogaze retrain``, ``neurogaze models ...``) goes through :class:`RegistryClient`.
+DuckDB lets one process write the catalog, so the registry's owner is the catalog owner (this
+service): :class:`RegistryOwner` attaches to its service.  Everyone else (trainers on any host,
+``neurogaze retrain``, ``neurogaze models ...``) goes through :class:`storage.registry.client.RegistryClient`.
 
-Keys (site ``lab1``)::
+Keys (site ``lab1``; every one spelled in :mod:`shared.keys`)::
 
     neurogaze/lab1/@svc/catalog/registry        queryable: {"op": "...", ...} -> JSON (ops below)
     neurogaze/lab1/@svc/catalog/jobs/<job_id>   put: a job's row (JSON) each time its state changes
@@ -23,17 +23,25 @@ finishes one, appears, or every ``retry_s``.
 
 ``model/current``: with ``subject`` (and optionally ``inputs``, default ``eeg``) it answers that
 subject's current model.  Without parameters (how a decoder or preprocessing service restarted
-mid-session asks, :func:`shared.live.models.fetch_current_model`) it answers the current model of the
-site's active subject (the subject of the latest ``SESSION_START`` seen, else of the latest
-promotion), except while a live session has announced a model of its own: then the session answers.
+mid-session asks, :func:`shared.live.models.fetch_current_model`) it answers, while a live session has
+announced a model of its own, that model (the session's announcement, kept by :class:`SiteModelState`);
+otherwise the current model of the site's active subject (the subject of the latest ``SESSION_START``
+seen, else of the latest promotion).  A session stays silent on ``model/current`` while this service's
+liveliness token is present (:class:`shared.live.current_model.CurrentModelFallback`), so there is one
+answer; when it starts, the owner first asks ``model/current`` once, so that an owner (re)started
+mid-session learns the live session's model from the session before it takes over.
+
 A promotion is announced on ``model/announce`` when the site has no active subject yet or its active
 subject is the model's, so a decoder never swaps to another person's model.
+
+Threads and queues: registry requests wait in a bounded Zenoh FIFO (:data:`REQUEST_CAPACITY`; when
+full, Zenoh's delivery waits: a request is never dropped) served by one thread, so the single writer
+serialises them; the dispatcher is one thread woken by an event (no queue).
 """
 
 from __future__ import annotations
 
 import json
-import re
 import threading
 import time
 from collections.abc import Callable
@@ -44,86 +52,66 @@ import zenoh
 
 from shared import keys, messages
 from shared.service.bus import message_encoding
-from shared.service.discovery import service_from_token, wait_for_service
-from storage.catalog import CatalogError, CatalogLocked, QueryResult, ReadOnlyError
+from shared.service.discovery import service_from_token
 from storage.lake import LakeError
-from storage.owner import OWNER_SERVICE, CatalogClient
-from storage.registry import (
-    Job,
-    ModelEntry,
-    Promotion,
-    PromotionConflict,
-    Registry,
-    RegistryError,
-    model_announcement,
-)
+from storage.registry import Job, ModelEntry, Registry, RegistryError, model_announcement
+from storage.registry.client import ERRORS
 
-__all__ = [
-    "TRAINER_PREFIX",
-    "registry_key",
-    "job_updates_key",
-    "trainer_job_key",
-    "is_trainer",
-    "SiteModelState",
-    "RegistryOwner",
-    "RegistryClient",
-    "serve_registry",
-]
+__all__ = ["REQUEST_CAPACITY", "SiteModelState", "RegistryOwner", "serve_registry"]
 
-TRAINER_PREFIX = "trainer"
-_TRAINER_NAME = re.compile(r"^trainer([-_.][A-Za-z0-9_.\-]+)?$")
+#: Registry requests waiting to be served (a Zenoh FIFO channel; full: Zenoh's delivery waits).
+REQUEST_CAPACITY = 256
 _JSON = zenoh.Encoding.APPLICATION_JSON
-_ERRORS: dict[str, type[CatalogError]] = {
-    "PromotionConflict": PromotionConflict, "RegistryError": RegistryError, "ReadOnlyError": ReadOnlyError,
-    "CatalogLocked": CatalogLocked, "CatalogError": CatalogError,
-}
-
-
-def registry_key(site: str) -> str:
-    """``neurogaze/<site>/@svc/catalog/registry``."""
-    return f"{keys.service_root(site, OWNER_SERVICE)}/registry"
-
-
-def job_updates_key(site: str, job_id: str = "*") -> str:
-    """``neurogaze/<site>/@svc/catalog/jobs/<job_id>`` (``*``: every job)."""
-    return f"{keys.service_root(site, OWNER_SERVICE)}/jobs/{job_id}"
-
-
-def trainer_job_key(site: str, trainer: str) -> str:
-    """``neurogaze/<site>/@svc/<trainer>/job``: where a job is offered to one trainer."""
-    return f"{keys.service_root(site, trainer)}/job"
-
-
-def is_trainer(service: str) -> bool:
-    """Whether a service name is a trainer's (``trainer`` or ``trainer-<suffix>``)."""
-    return bool(_TRAINER_NAME.match(service))
 
 
 @dataclass
 class SiteModelState:
-    """What the owner knows of the site's live sessions, to answer ``model/current`` and to decide
-    whether a promotion is announced (see the module docstring).  Pure state, no bus."""
+    """What the owner knows of the site's live session, to answer ``model/current`` and to decide
+    whether a promotion is announced (see the module docstring).  Pure state, no bus.
+
+    Attributes
+    ----------
+    active_subject
+        The subject of the latest ``SESSION_START`` (else of the latest promotion).
+    live_session
+        The session between its ``SESSION_START`` and ``SESSION_END`` ("" when none).
+    session_model
+        The :class:`ModelAnnouncement` the live session published, once it has.
+    """
 
     active_subject: str = ""
     live_session: str = ""
-    session_announced: bool = False
+    session_model: Any = None
+    # The latest announcement of someone else's: a session's announcement may be delivered just
+    # before its SESSION_START (two keys, two delivery threads).
+    _last_foreign: Any = None
 
     def on_event(self, kind: int, session_id: str, subject: str) -> None:
         E = messages.EventKind
         if kind == E.SESSION_START:
-            self.live_session, self.session_announced = session_id, False
+            self.live_session = session_id
+            last = self._last_foreign
+            self.session_model = last if last is not None and last.header.session_id == session_id else None
             if subject:
                 self.active_subject = subject
         elif kind == E.SESSION_END and session_id == self.live_session:
-            self.live_session, self.session_announced = "", False
+            self.live_session, self.session_model = "", None
 
-    def on_announcement(self, session_id: str, own: bool) -> None:
-        if not own and self.live_session and session_id == self.live_session:
-            self.session_announced = True
+    def on_announcement(self, msg: Any, own: bool) -> None:
+        """An announcement seen on ``model/announce`` (``own``: one of this owner's promotions)."""
+        if own:
+            return
+        self._last_foreign = msg
+        if self.live_session and msg.header.session_id == self.live_session:
+            self.session_model = msg
 
-    def answers_unparametrised(self) -> bool:
-        """False while a live session serves the model it announced itself."""
-        return not (self.live_session and self.session_announced)
+    def on_session_answer(self, msg: Any) -> None:
+        """A live session's reply to ``model/current`` (asked once at start): adopt its session."""
+        session_id = msg.header.session_id
+        if session_id and not self.live_session:
+            self.live_session, self.session_model = session_id, msg
+            if msg.subject:
+                self.active_subject = msg.subject
 
     def announces_for(self, subject: str) -> bool:
         return not self.active_subject or self.active_subject == subject
@@ -188,7 +176,8 @@ class RegistryOwner:
         self._own_publisher_ids.add(self._announce.publisher_id)
         service.subscribe(keys.session_events(self.site), messages.SessionEvent, self._on_event)
         service.subscribe(keys.model_announce(self.site), messages.ModelAnnouncement, self._on_announcement)
-        self._requests = session.declare_queryable(registry_key(self.site), zenoh.handlers.FifoChannel(256))
+        self._adopt_live_session(session)
+        self._requests = session.declare_queryable(keys.catalog_registry(self.site), zenoh.handlers.FifoChannel(REQUEST_CAPACITY))
         self._current = session.declare_queryable(keys.model_current(self.site), self._on_current)
         self._liveliness = session.liveliness().declare_subscriber(keys.all_services_alive(self.site), self._on_token,
                                                                    history=True)
@@ -206,11 +195,31 @@ class RegistryOwner:
 
     def _on_announcement(self, msg: Any) -> None:
         with self._state_lock:
-            self.state.on_announcement(msg.header.session_id, msg.header.publisher_id in self._own_publisher_ids)
+            self.state.on_announcement(msg, msg.header.publisher_id in self._own_publisher_ids)
+
+    def _adopt_live_session(self, session: zenoh.Session) -> None:
+        """Before this owner answers ``model/current`` itself, ask it once: a live session answers while no
+        owner's token is up, so an owner (re)started mid-session learns the session's model."""
+        try:
+            for reply in session.get(keys.model_current(self.site), timeout=2.0):
+                if reply.ok is None:
+                    continue
+                try:
+                    msg = messages.decode(messages.ModelAnnouncement, reply.ok.payload.to_bytes())
+                except messages.MessageError:
+                    continue
+                if msg.header.session_id:
+                    with self._state_lock:
+                        self.state.on_session_answer(msg)
+                    self.service.log.info("live session's model adopted", extra={
+                        "session_id": msg.header.session_id, "model": msg.model_version})
+                    return
+        except Exception as exc:  # no route yet: the session's next events tell us
+            self.service.log.warning("model/current not asked at start", extra={"error": str(exc)})
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         name = service_from_token(self.site, str(sample.key_expr))
-        if name is None or not is_trainer(name):
+        if name is None or not keys.is_trainer(name):
             return
         if sample.kind == zenoh.SampleKind.PUT:
             with self._trainers_lock:
@@ -243,9 +252,12 @@ class RegistryOwner:
             inputs = params.get("inputs") or "eeg"
             if not subject:
                 with self._state_lock:
-                    if not self.state.answers_unparametrised():
-                        return
-                    subject = self.state.active_subject
+                    session_model, subject = self.state.session_model, self.state.active_subject
+                if session_model is not None:  # the live session's own model
+                    query.reply(keys.model_current(self.site), messages.encode(session_model),
+                                encoding=message_encoding(messages.ModelAnnouncement))
+                    self.service.stats.count("current_model_answers")
+                    return
                 if not subject:
                     latest = self.registry.latest_promotion()
                     if latest is None:
@@ -278,7 +290,7 @@ class RegistryOwner:
             self._answer(query)
 
     def _answer(self, query: zenoh.Query) -> None:
-        key = registry_key(self.site)
+        key = keys.catalog_registry(self.site)
         try:
             request = _decode_request(query.payload)
             op = request["op"]
@@ -289,7 +301,7 @@ class RegistryOwner:
             query.reply(key, json.dumps(result).encode(), encoding=_JSON)
             self.service.stats.count("registry_requests")
         except LakeError as exc:
-            kind = type(exc).__name__ if type(exc).__name__ in _ERRORS else "CatalogError"
+            kind = type(exc).__name__ if type(exc).__name__ in ERRORS else "CatalogError"
             self.service.stats.count("registry_refused")
             query.reply_err(json.dumps({"error": str(exc), "kind": kind}).encode(), encoding=_JSON)
         except Exception as exc:  # never let one request take the owner down
@@ -384,7 +396,7 @@ class RegistryOwner:
         if session is None:
             return
         try:
-            session.put(job_updates_key(self.site, job.job_id), json.dumps(job.to_dict()).encode(), encoding=_JSON)
+            session.put(keys.job_updates(self.site, job.job_id), json.dumps(job.to_dict()).encode(), encoding=_JSON)
         except Exception as exc:  # an update is a convenience: the job's row is the truth
             self.service.log.warning("job update not published", extra={"job": job.job_id, "error": str(exc)})
 
@@ -432,7 +444,7 @@ class RegistryOwner:
         if session is None:
             return {}
         payload = json.dumps({"job": job.to_dict()}).encode()
-        for reply in session.get(trainer_job_key(self.site, trainer), payload=payload, encoding=_JSON,
+        for reply in session.get(keys.trainer_job(self.site, trainer), payload=payload, encoding=_JSON,
                                  timeout=self.offer_timeout_s):
             if reply.ok is not None:
                 try:
@@ -465,143 +477,3 @@ def _need(q: dict[str, Any], name: str, kind: type) -> Any:
     if not isinstance(value, kind) or (kind is str and not value):
         raise RegistryError(f"registry request {q.get('op')!r} needs {name!r} ({kind.__name__}), got {value!r}")
     return value
-
-
-class RegistryClient:
-    """The registry of site ``site`` through its owner, with the methods of :class:`Registry`.
-
-    Parameters
-    ----------
-    session
-        An open Zenoh session.
-    site
-        The owner's site.
-    timeout
-        Seconds to wait for each reply.
-    """
-
-    def __init__(self, session: zenoh.Session, site: str, *, timeout: float = 30.0) -> None:
-        self.session = session
-        self.site = keys.check_site(site)
-        self.timeout = timeout
-        self.catalog = CatalogClient(session, site, timeout=timeout)
-
-    def wait(self, timeout: float) -> bool:
-        """True once the owner's liveliness token is seen, False after ``timeout`` seconds."""
-        try:
-            wait_for_service(self.session, self.site, OWNER_SERVICE, timeout)
-        except TimeoutError:
-            return False
-        return True
-
-    def call(self, op: str, **fields: Any) -> Any:
-        """One registry request; the owner's refusal is raised as the same exception class."""
-        key = registry_key(self.site)
-        problems = []
-        payload = json.dumps({"op": op, **fields}).encode()
-        for reply in self.session.get(key, payload=payload, encoding=_JSON, timeout=self.timeout):
-            if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
-            raw = reply.err.payload.to_bytes() if reply.err is not None else b""
-            try:
-                err = json.loads(raw)
-            except ValueError:
-                problems.append(raw.decode(errors="replace"))
-                continue
-            raise _ERRORS.get(err.get("kind", ""), CatalogError)(err.get("error", "unknown error"))
-        detail = "; ".join(problems) or "no reply"
-        raise RegistryError(f"the registry (catalog owner) on site {self.site!r} did not answer {op!r} on {key} "
-                            f"within {self.timeout:g} s: {detail}")
-
-    # The same methods as Registry, so a trainer runs against either.
-
-    def sql(self, sql: str, params: list[Any] | None = None, *, max_rows: int | None = None) -> QueryResult:
-        return self.catalog.sql(sql, params, max_rows=max_rows)
-
-    def register(self, model_json: bytes | str, *, subject: str, **fields: Any) -> ModelEntry:
-        text = model_json.decode() if isinstance(model_json, bytes) else model_json
-        fields = {k: (list(v) if isinstance(v, tuple) else v) for k, v in fields.items()}
-        return ModelEntry.from_dict(self.call("register", model=text, subject=subject, **fields))
-
-    def promote(self, version: str, *, reason: str, job_id: str | None = None,
-                expected_current: str | None | object = ...) -> Promotion:
-        fields: dict[str, Any] = {"version": version, "reason": reason, "job_id": job_id}
-        if expected_current is not ...:
-            fields["expected_current"] = expected_current
-        return Promotion.from_dict(self.call("promote", **fields))
-
-    def current(self, subject: str, inputs: str = "eeg") -> ModelEntry | None:
-        entry = self.call("current", subject=subject, inputs=inputs)["entry"]
-        return None if entry is None else ModelEntry.from_dict(entry)
-
-    def model(self, version: str) -> ModelEntry:
-        return ModelEntry.from_dict(self.call("model", version=version)["entry"])
-
-    def model_bytes(self, version: str) -> bytes:
-        return self.call("model", version=version, with_model=True)["model"].encode()
-
-    def models(self, subject: str | None = None, inputs: str | None = None) -> list[ModelEntry]:
-        return [ModelEntry.from_dict(e) for e in self.call("models", subject=subject, inputs=inputs)]
-
-    def currents(self) -> list[tuple[str, str, str]]:
-        return [tuple(c) for c in self.call("status")["current"]]  # type: ignore[misc]
-
-    def promotions(self, subject: str | None = None) -> list[Promotion]:
-        return [Promotion.from_dict(p) for p in self.call("promotions", subject=subject)]
-
-    def submit(self, subject: str, inputs: str, trigger: str, reason: str, *, requested_by: str,
-               dedupe_key: str | None = None, parameters: dict[str, Any] | None = None) -> tuple[Job, bool]:
-        out = self.call("submit", subject=subject, inputs=inputs, trigger=trigger, reason=reason, requested_by=requested_by,
-                        dedupe_key=dedupe_key, parameters=parameters)
-        return Job.from_dict(out["job"]), bool(out["created"])
-
-    def claim(self, job_id: str, trainer: str) -> Job | None:
-        job = self.call("claim", job_id=job_id, trainer=trainer)["job"]
-        return None if job is None else Job.from_dict(job)
-
-    def log(self, job_id: str, message: str, level: str = "info") -> None:
-        self.call("log", job_id=job_id, message=message, level=level)
-
-    def finish(self, job_id: str, state: str, **fields: Any) -> Job:
-        fields = {k: (list(v) if isinstance(v, tuple) else v) for k, v in fields.items() if v is not ...}
-        return Job.from_dict(self.call("finish", job_id=job_id, state=state, **fields))
-
-    def job(self, job_id: str) -> Job:
-        return Job.from_dict(self.call("job", job_id=job_id)["job"])
-
-    def job_log(self, job_id: str) -> list[dict[str, Any]]:
-        return self.call("job", job_id=job_id, with_log=True)["log"]
-
-    def jobs(self, subject: str | None = None, state: str | None = None, limit: int = 50) -> list[Job]:
-        return [Job.from_dict(j) for j in self.call("jobs", subject=subject, state=state, limit=limit)]
-
-    def record_scores(self, rows: list[dict[str, Any]], *, role: str, job_id: str | None = None) -> int:
-        return int(self.call("record_scores", rows=list(rows), role=role, job_id=job_id))
-
-    def status(self) -> dict[str, Any]:
-        return self.call("status")
-
-    def wait_job(self, job_id: str, timeout: float) -> Job:
-        """Wait until ``job_id`` is done or failed (woken by its updates; its row is read on each).
-
-        Raises
-        ------
-        TimeoutError
-            If it has not ended after ``timeout`` seconds (the last state is in the message).
-        """
-        changed = threading.Event()
-        sub = self.session.declare_subscriber(job_updates_key(self.site, job_id), lambda _s: changed.set())
-        try:
-            deadline = time.monotonic() + timeout
-            while True:
-                job = self.job(job_id)
-                if job.finished:
-                    return job
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError(f"job {job_id} is still {job.state} after {timeout:g} s")
-                # Woken by the owner's update; the periodic read covers an update sent before we listened.
-                changed.wait(min(left, 0.5))
-                changed.clear()
-        finally:
-            sub.undeclare()
