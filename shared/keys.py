@@ -35,6 +35,7 @@ __all__ = [
     "robot_command",
     "robot_joint_state",
     "robot_ee_state",
+    "robot_info",
     "session_events",
     "model_announce",
     "model_current",
@@ -96,6 +97,8 @@ STREAMS: tuple[StreamKey, ...] = (
               "joint angles and velocities (the controller reads the newest at each command)"),
     StreamKey("robot/ee_state", "EndEffectorState", "simulator", "recorder", _LOSSLESS,
               "end-effector pose Z of eq. 25"),
+    StreamKey("robot/info", "RobotInfo", "simulator", "controller, session, liveview, recorder", _LOSSLESS,
+              "the arm the robot is (name, joints), at start and every second; a controller of another arm refuses it"),
     StreamKey("session/events", "SessionEvent", "session", "all, recorder", _LOSSLESS,
               "session, phase and trial boundaries"),
     StreamKey("model/announce", "ModelAnnouncement", "session, trainer", "decoder, recorder", _LOSSLESS,
@@ -189,6 +192,11 @@ def robot_joint_state(site: str) -> str:
 def robot_ee_state(site: str) -> str:
     """End-effector state: ``neurogaze/<site>/robot/ee_state``."""
     return key(site, "robot/ee_state")
+
+
+def robot_info(site: str) -> str:
+    """The arm the robot is: ``neurogaze/<site>/robot/info``."""
+    return key(site, "robot/info")
 
 
 def session_events(site: str) -> str:

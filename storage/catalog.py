@@ -600,7 +600,8 @@ class Catalog:
                    sum(r.bytes),
                    coalesce(sum(g.lost), 0),
                    bool_or(r.recovered),
-                   max(r.software_version)
+                   max(r.software_version),
+                   max(r.arm)
             FROM recordings r
             LEFT JOIN (SELECT path, sum(lost) AS lost FROM streams GROUP BY path) g USING (path)
             {where}

@@ -88,6 +88,19 @@ def _span(start: int | None, end: int | None) -> float | None:
     return (end - start) / 1e9 if start is not None and end is not None else None
 
 
+#: The topic whose messages show that a file from before issue 18 had a robot (then always a PA-10).
+_JOINT_STATE_TOPIC = "/robot/joint_state"
+
+
+def _arm(session: dict[str, str], summary: FileSummary) -> str | None:
+    """The session's arm: the session record's ``arm`` (empty: none announced, None); a file from
+    before issue 18 (no ``arm`` key) is a PA-10's if it holds joint states (the only arm then), else None."""
+    if "arm" in session:
+        return session["arm"] or None
+    held = any(c.topic == _JOINT_STATE_TOPIC and c.messages > 0 for c in summary.channels)
+    return "pa10" if held else None
+
+
 def recording_facts(summary: FileSummary, relative_path: str) -> RecordingFacts:
     """The catalog rows of one file.
 
@@ -137,6 +150,7 @@ def recording_facts(summary: FileSummary, relative_path: str) -> RecordingFacts:
         "outside_session": _int(recording.get("outside_session")),
         "other_session": _int(recording.get("other_session")),
         "unknown_key": _int(recording.get("unknown_key")),
+        "arm": _arm(session, summary),
         "session_config": _json(config.get("session")),
         "recorder_config": _json(config.get("recorder")),
         "file_size": stat.st_size,

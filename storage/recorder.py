@@ -29,11 +29,12 @@ Sessions
   file; ``SESSION_END`` finishes it (after the grace period); a new session id finishes the current
   file and opens the next.  Messages without a session id go to the open file, or, with none open,
   are counted as ``outside_session``.
-* :class:`StreamInfo` and :class:`ModelAnnouncement` messages are state, not data: they go into the
-  open file whatever session id they carry (an announcement's is its training session's), never
-  open or end one, and the latest of each stream and the last models are written again at the
-  start of every file, so a session that starts after its acquisition still has its channel names
-  and the model it decodes with.
+* :class:`StreamInfo`, :class:`RobotInfo` and :class:`ModelAnnouncement` messages are state, not
+  data: they go into the open file whatever session id they carry (an announcement's is its
+  training session's), never open or end one, and the latest of each stream, the robot's latest
+  and the last models are written again at the start of every file, so a session that starts after
+  its acquisition still has its channel names, its arm (the ``session`` record's ``arm``) and the
+  model it decodes with.
 
 Files are written as ``.mcap.part`` and renamed to ``.mcap`` when finished (into the subject's
 folder if the subject became known only later).  A write error (disk full, folder gone) stops
@@ -404,20 +405,23 @@ class Recorder:
         h = msg.header
         sid = h.session_id
         kind = route.kind
-        if kind is messages.StreamInfo:
+        if kind is messages.StreamInfo or kind is messages.RobotInfo:
             self._info[key] = (payload, msg, receipt_ns)
         elif kind is messages.ModelAnnouncement and msg.model_version:
             self._models[msg.model_version] = (key, payload, msg, receipt_ns)
             while len(self._models) > 8:
                 self._models.popitem(last=False)
         current = self._open
-        if kind is messages.StreamInfo or kind is messages.ModelAnnouncement:
+        if kind is messages.StreamInfo or kind is messages.RobotInfo or kind is messages.ModelAnnouncement:
             # State, not data: it belongs to whatever session is open (and is kept for the next ones);
             # its header's session id (a model's training session) never opens or ends a session.
             if current is not None:
                 self._write(current, key, route, payload, msg, receipt_ns, n_samples)
                 if kind is messages.ModelAnnouncement:
                     self._write_model(current, msg, receipt_ns)
+                elif kind is messages.RobotInfo:
+                    for record in current.log.on_robot(msg):  # the session's arm
+                        current.writer.metadata(record)
                 current.writer.close_chunk_if_due()
             return
         is_start = kind is messages.SessionEvent and msg.kind == messages.EventKind.SESSION_START
@@ -513,6 +517,9 @@ class Recorder:
         writer = SessionWriter(part, compression=o.compression, chunk_bytes=o.chunk_bytes,
                                chunk_interval_s=o.chunk_interval_s, fsync=o.fsync, clock=self._monotonic)
         log = SessionLog(session_id, subject=subject, experiment=experiment, site=self.site, start_ns=start_ns)
+        for _payload, info, _receipt in self._info.values():
+            if isinstance(info, messages.RobotInfo) and info.arm:  # the arm the robot announced last
+                log.arm = info.arm
         current = _SessionFile(session_id, part, subject, writer, log)
         self._open = current
         writer.metadata(log.session_record())

@@ -243,6 +243,10 @@ def _copy(src: Path, writer: SessionWriter, report: RecoveryReport) -> None:
                         windows_written.add(window_key)
                     for meta in metas:
                         writer.metadata(meta)
+            elif kind is messages.RobotInfo:
+                if msg.arm and session_meta.get("arm") == "":  # the recorder died before filing the arm it saw
+                    session_meta["arm"] = msg.arm
+                    writer.metadata(MetaRecord("session", dict(session_meta)))
             elif kind is messages.ModelAnnouncement:
                 metas, attachments = session_log().on_model(msg, event_time_ns(msg, record.log_time))
                 for attachment in attachments:

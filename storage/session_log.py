@@ -10,8 +10,11 @@ times are ns since the Unix epoch on the acquisition clock):
 
 ``session``
     ``format`` (``neurogaze-session/1``), ``session_id``, ``subject``, ``experiment``, ``site``,
-    ``start_ns``; written when the file opens (and again, updated, when the session's
-    ``SESSION_START`` event arrives after that: readers take the last one).
+    ``start_ns``, ``arm``; written when the file opens (and again, updated, when the session's
+    ``SESSION_START`` event arrives after that, or the robot's arm becomes known: readers take the
+    last one).  ``arm`` (since issue 18) is the arm the robot announced on ``robot/info``
+    (:meth:`SessionLog.on_robot`), else the ``arm`` of the ``SESSION_START`` detail, else empty (no
+    robot announced one); files from before issue 18 have no ``arm`` key at all.
 ``software``
     ``neurogaze``, ``python``, ``mcap``, ``zenoh``, ``host``, ``pid`` of the recorder.
 ``configuration``
@@ -156,6 +159,16 @@ def lag_from_detail(detail_json: str) -> tuple[dict[str, float | None] | None, s
     return out, reference
 
 
+def _detail_arm(detail_json: str) -> str:
+    """The ``arm`` of a ``SESSION_START`` detail (``""`` when it names none)."""
+    try:
+        detail = json.loads(detail_json)
+    except json.JSONDecodeError:
+        return ""
+    arm = detail.get("arm") if isinstance(detail, dict) else None
+    return arm if isinstance(arm, str) else ""
+
+
 @dataclass
 class _Span:
     start_ns: int
@@ -181,6 +194,7 @@ class SessionLog:
     experiment: str = ""
     site: str = ""
     start_ns: int = 0
+    arm: str = ""
     session_config: str = ""
     started: bool = False
     ended: bool = False
@@ -199,6 +213,7 @@ class SessionLog:
             "experiment": self.experiment,
             "site": self.site,
             "start_ns": str(self.start_ns),
+            "arm": self.arm,
         })
 
     def configuration_record(self, recorder_config: dict[str, Any] | None) -> MetaRecord:
@@ -226,6 +241,8 @@ class SessionLog:
             if msg.detail_json and msg.detail_json != self.session_config:
                 self.session_config = msg.detail_json
                 changed = True
+                if not self.arm:  # the robot's own announcement, when there is one, comes first
+                    self.arm = _detail_arm(msg.detail_json)
             if changed:
                 out.append(self.session_record())
         else:
@@ -297,6 +314,15 @@ class SessionLog:
         if reference:
             data["reference"] = reference
         return [MetaRecord("evaluation", data)]
+
+    # --- the robot ----------------------------------------------------------------------------------
+
+    def on_robot(self, msg: Any) -> list[MetaRecord]:
+        """Account for the robot's :class:`RobotInfo`: the session record again when its arm is new."""
+        if not msg.arm or msg.arm == self.arm:
+            return []
+        self.arm = msg.arm
+        return [self.session_record()]
 
     # --- models -------------------------------------------------------------------------------------
 

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from services.cli import UserError
+from services.cli.robot import ARM_CHOICES
 
 __all__ = ["register", "run_session", "SESSION_SERVICES"]
 
@@ -54,6 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="acquisition pacing: 1 = real time")
     p.add_argument("--keep-logs", metavar="DIR", help="write each service's log to DIR/<service>.log")
     p.add_argument("--view", action="store_true", help="also start the live view: Foxglove on ws://127.0.0.1:8765 (display only)")
+    p.add_argument("--arm", choices=ARM_CHOICES, help="the arm the controller steers and the simulator (and live "
+                   "view) shows (default: [robot] arm of the configuration, pa10; see `neurogaze robot arms`)")
     p.add_argument("--lake", metavar="DIR", help="lake root the recorder writes the session's MCAP file to "
                    "(default: $NEUROGAZE_LAKE, else ~/.local/share/neurogaze/lake)")
     p.add_argument("--no-record", action="store_true", help="do not start the recorder and the catalog owner")
@@ -264,6 +267,15 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
     announce = svc.publisher(keys.model_announce(site), messages.ModelAnnouncement)
     for stream in ("eeg", "emg", "tracker"):
         svc.subscribe(keys.stream_info(site, stream), messages.StreamInfo, on_info)
+    robot: dict[str, Any] = {}
+    robot_arrived = threading.Condition()
+
+    def on_robot(msg: Any) -> None:
+        with robot_arrived:
+            robot["info"] = msg
+            robot_arrived.notify_all()
+
+    robot_sub = svc.subscribe(keys.robot_info(site), messages.RobotInfo, on_robot)
     # Only the streams this session uses, and the raw signal only until the model is fitted: every
     # subscription costs CPU on a 2-core machine.  The handlers are short: inline, no thread hop.
     inline = QueuePolicy.INLINE
@@ -281,6 +293,18 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
         wait_for_services(svc.session, site, wait_for, timeout=opts.timeout)
     except TimeoutError as exc:
         raise UserError(str(exc)) from None
+    # The arm the robot announces (once a second): into the session's metadata and report.  With a
+    # simulator among the services there must be one; `up --arm` also checks it is the one asked for.
+    expected_arm = getattr(opts, "arm", None)
+    with robot_arrived:
+        if not robot_arrived.wait_for(lambda: "info" in robot, timeout=opts.timeout if "simulator" in wait_for else 2.0) \
+                and "simulator" in wait_for:
+            raise UserError(f"the simulator announced no arm on robot/info within {opts.timeout:g} s")
+    robot_sub.close()
+    arm = robot["info"].arm if "info" in robot else None
+    if expected_arm and arm != expected_arm:
+        raise UserError(f"--arm {expected_arm}: the robot announces arm {arm!r} (a controller and simulator "
+                        f"of another arm are running on this bus)")
     needed = [signal_kind] + (["tracker"] if ground_truth else [])
     with info_arrived:
         if not info_arrived.wait_for(lambda: all(s in infos for s in needed), timeout=opts.timeout):
@@ -294,7 +318,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
             raise UserError(f"no {stream} sample from acquisition within {opts.timeout:g} s")
     session_id = uuid.uuid4().hex[:12]
     report: dict[str, Any] = {"session_id": session_id, "subject": opts.subject, "experiment": experiment,
-                              "inputs": signal_kind}
+                              "inputs": signal_kind, "arm": arm}
 
     def event(kind: int, **fields: Any) -> None:
         msg = messages.SessionEvent(kind=kind, subject=opts.subject, experiment=experiment, **fields)
@@ -328,7 +352,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
 
     t_start = time.monotonic()
     event(messages.EventKind.SESSION_START, detail_json=json.dumps({"calibration_s": opts.calibration_seconds,
-                                                                     "test_s": opts.test_seconds}))
+                                                                     "test_s": opts.test_seconds, "arm": arm}))
     try:
         if opts.model:
             try:
@@ -421,7 +445,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
 def _print_table(report: dict) -> None:
     test = report.get("test", {})
     print(f"session {report['session_id']}: subject {report['subject']}, experiment {report['experiment']}, "
-          f"{report['inputs'].upper()} inputs")
+          f"{report['inputs'].upper()} inputs" + (f", arm {report['arm']}" if report.get("arm") else ""))
     m = report.get("model", {})
     if m:
         print(f"model {m['version']}: order {m['order']}, channels {', '.join(m['channels'])}")
@@ -530,10 +554,12 @@ def _cmd_up(args: argparse.Namespace) -> int:
     scheduling = _realtime_scheduling(args.realtime_priority)
     _progress(f"scheduling of the real-time services: {scheduling['note']}")
     rt = ["--set", f"service.realtime_priority={scheduling['priority']}"]
+    arm = ["--arm", args.arm] if args.arm else []  # else each reads [robot] arm of the configuration
     for name in SERVICES:
-        commands[name] = [python, "-m", f"services.{name}", *common, *rt, *(acq if name == "acquisition" else [])]
+        commands[name] = [python, "-m", f"services.{name}", *common, *rt, *(acq if name == "acquisition" else []),
+                          *(arm if name in ("controller", "simulator") else [])]
     if args.view:  # off by default: display only, never on the real-time path
-        commands["liveview"] = [python, "-m", "services.liveview", *common]
+        commands["liveview"] = [python, "-m", "services.liveview", *common, *arm]
         _progress("live view: connect Foxglove to ws://127.0.0.1:8765")
     recording = not args.no_record
     lake = None
@@ -727,6 +753,7 @@ def _up_summary(report: dict) -> dict:
                                          for q in ("p50", "p99")}}
     return {
         "router": report["router"],
+        "arm": report.get("session", {}).get("arm"),
         "scheduling": report.get("scheduling"),
         "services": {n: {"pid": s.get("pid"), "host": s.get("host"), "model_version": s.get("model_version"),
                          **({"error": s["error"]} if "error" in s else {})} for n, s in services.items()},

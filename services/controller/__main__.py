@@ -1,6 +1,7 @@
-"""``python -m services.controller`` / ``neurogaze controller``.
+"""``python -m services.controller`` / ``neurogaze controller [--arm NAME]``.
 
-Every decoded position is mapped into the robot's workspace (:class:`shared.robot.workspace.WorkspaceMap`)
+The arm is ``[robot] arm`` of the configuration (``--arm`` wins; the PA-10 by default): its eq. (25)
+controller and workspace map (:mod:`shared.robot.arms`).  Every decoded position is mapped into the robot's workspace (:class:`shared.robot.workspace.WorkspaceMap`)
 and turned at once into a joint velocity command by eq. (25) (:class:`shared.robot.controller.ArmController`)
 with the newest joint state, so the command leaves within one hop of the decoded sample and carries
 its acquisition stamps (latency is measured from the EEG sample to the simulator).  A timer (every
@@ -14,6 +15,12 @@ Joint states are newest-only: they wait in a Zenoh ring of one, and each command
 (an old state is worth nothing to a controller).  So no Python runs per joint state, only per command
 (500 callbacks a second fewer on the controller's receiving thread), and a state replaced before it
 was read is counted as ``superseded`` in health, not as lost.
+
+The arms must agree: the robot announces its arm on ``robot/info``; while the newest announcement
+names another arm (or none has come yet and a joint state has another joint count), the controller
+commands nothing, logs an error saying both arms (:func:`shared.live.robot.arm_mismatch`) and counts
+``arm_mismatch`` (``bad_joint_states`` for a state of the wrong length).  Not commanding is the
+safe side: the robot's own command timeout then holds it still.  It commands as soon as they agree.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from shared import keys, messages
-from shared.service import QueuePolicy, Service, service_main
+from shared.service import QueuePolicy, Service, service_main, service_parser
 
 NAME = "controller"
 # While positions arrive, the watchdog thread looks every this many control periods (10 ms), and
@@ -37,15 +44,21 @@ _FLOWING_CHECK = 5
 
 
 def run(svc: Service, _args: Any) -> int:
-    from shared.robot.controller import ArmController, ControllerConfig
-    from shared.robot.workspace import WorkspaceMap
+    from shared.live.robot import arm_mismatch, configured_arm
+    from shared.robot.controller import ControllerConfig
 
     site = svc.site
     cfg = svc.config.section("controller")
-    controller = ArmController(ControllerConfig(k1=float(cfg["k1"]), k2=float(cfg["k2"]),
-                                                watchdog_timeout=float(cfg["watchdog_timeout_s"]),
-                                                feedforward=bool(cfg["feedforward"])))
-    workspace = WorkspaceMap.from_arm_lengths(human_arm_length=float(cfg["human_arm_length_m"]))
+    arm = configured_arm(svc.config)
+    controller = arm.controller(ControllerConfig(k1=float(cfg["k1"]), k2=float(cfg["k2"]),
+                                                 watchdog_timeout=float(cfg["watchdog_timeout_s"]),
+                                                 feedforward=bool(cfg["feedforward"])))
+    workspace = arm.workspace_map(human_arm_length=float(cfg["human_arm_length_m"]))
+    svc.log.info("arm", extra={"arm": arm.name, "joints": list(arm.joints), "task_joints": list(arm.task_joints)})
+    n_joints = arm.n_joints
+    # The robot's arm as it announced it: None before any announcement, "" once it agrees, else why not.
+    refusal: dict[str, Any] = {"why": None, "logged": 0, "bad_states": 0}
+    info_sub: Any = None  # set below, before any command can run
     max_age_ns = int(float(cfg["max_position_age_s"]) * 1e9)
     stale = {"n": 0}
     lock = threading.Lock()
@@ -56,9 +69,33 @@ def run(svc: Service, _args: Any) -> int:
     target_pub = svc.publisher(keys.robot_target(site), messages.RobotTarget, express=False)
     command_pub = svc.publisher(keys.robot_command(site), messages.JointCommand)
 
+    def refuse(counter: str, why: str) -> None:
+        svc.stats.count(counter)
+        refusal["logged"] += 1
+        if refusal["logged"] <= 5 or refusal["logged"] % 1000 == 0:
+            svc.log.error("not commanding: the robot is another arm", extra={"reason": why, "arm": arm.name,
+                                                                          "refused": refusal["logged"]})
+
     def command(target: tuple[float, float, float] | None, header: Any | None) -> None:
+        info = info_sub.latest()  # the robot's newest announcement since the last command, if any
+        if info is not None:
+            why = arm_mismatch(info, arm) or ""
+            if why != refusal["why"]:
+                if not why:
+                    svc.log.info("the robot announces this arm", extra={"arm": info.arm})
+                    refusal["logged"] = 0
+                refusal["why"] = why
+        if refusal["why"]:
+            refuse("arm_mismatch", refusal["why"])
+            return
         state = joint_sub.latest()  # the newest joint state since the last command, if any
         if state is not None:
+            if len(state.position_rad) != n_joints:
+                joint["q"] = None  # never command from a state of another arm
+                refusal["bad_states"] += 1
+                refuse("bad_joint_states", f"a joint state of {len(state.position_rad)} joints arrived; the "
+                                           f"{arm.name} has {n_joints}: start both with the same --arm")
+                return
             joint["q"] = np.fromiter(state.position_rad, dtype=np.float64)
             joint["qdot"] = np.fromiter(state.velocity_rad_s, dtype=np.float64)
         q, qdot = joint["q"], joint["qdot"]
@@ -122,6 +159,7 @@ def run(svc: Service, _args: Any) -> int:
     # No handler: Zenoh keeps the newest state in the ring; command() reads it under ``lock``.
     joint_sub = svc.subscribe(keys.robot_joint_state(site), messages.JointState, None,
                               policy=QueuePolicy.RING, capacity=1)
+    info_sub = svc.subscribe(keys.robot_info(site), messages.RobotInfo, None, policy=QueuePolicy.RING, capacity=1)
     svc.subscribe(keys.decoder_position(site), messages.DecodedPosition, on_position, policy=QueuePolicy.INLINE)  # the real-time path: no thread hop
     svc.subscribe(keys.session_events(site), messages.SessionEvent, on_event)
     period = float(controller.config.period)
@@ -146,8 +184,19 @@ def run(svc: Service, _args: Any) -> int:
     return svc.run(watchdog_loop)
 
 
+def parser() -> Any:
+    """The service shell's flags and ``--arm``."""
+    from shared.robot.names import ARM_NAMES  # the names alone: --help loads neither MuJoCo nor Pinocchio
+
+    p = service_parser(NAME, "Turn decoded positions into joint velocity commands by eq. (25).")
+    p.add_argument("--arm", choices=ARM_NAMES, help="the arm to steer (default: [robot] arm of the configuration, pa10)")
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
-    return service_main(NAME, run, argv)
+    from shared.live.robot import arm_overrides
+
+    return service_main(NAME, run, argv, parser=parser(), overrides=arm_overrides)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,11 @@ Why it cannot slow the real-time chain:
 * it runs at niceness ``--nice`` (10), so that, where the view and the chain compete for a core, the
   scheduler serves the chain first.
 
+The 3D scene draws the arm the robot announces on ``robot/info`` (its joints as a stick figure from
+the arm's own kinematics, :mod:`shared.robot.arms`), switching when the announcement changes; until
+one comes, the arm of ``[robot] arm``.  ``--arm NAME`` draws that arm whatever is announced (and
+logs a warning when the robot announces another).
+
 It is a separate service, off unless started (``neurogaze up --view`` starts it beside the others).
 """
 
@@ -35,6 +40,7 @@ import time
 from typing import Any
 
 from shared import keys, messages
+from shared.robot.names import ARM_NAMES
 from shared.service import ConfigError, QueuePolicy, Service, run_service, service_parser
 
 NAME = "liveview"
@@ -48,6 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--tick-hz", type=float, default=25.0, help="display updates per second (default 25)")
     p.add_argument("--decimate", type=int, default=10, help="500 Hz samples per displayed point (default 10)")
     p.add_argument("--backlog", type=int, default=1024, help="messages kept per slow Foxglove client (default 1024)")
+    p.add_argument("--arm", choices=ARM_NAMES,
+                   help="draw this arm (default: the arm the robot announces on robot/info; until it does, "
+                        "[robot] arm of the configuration, pa10)")
     p.add_argument("--nice", type=int, default=10,
                    help="scheduling niceness added to this process (default 10: the real-time chain comes first)")
     return p
@@ -112,6 +121,15 @@ def run(svc: Service, args: argparse.Namespace) -> int:
     # The stream descriptions (1 Hz) are always taken, so their topics exist before anyone watches.
     infos = {s: svc.subscribe(keys.stream_info(site, s), messages.StreamInfo, None, policy=ring, capacity=1)
              for s in ("eeg", "emg", "tracker")}
+    robot_info = svc.subscribe(keys.robot_info(site), messages.RobotInfo, None, policy=ring, capacity=1)
+    fixed_arm = args.arm
+    if fixed_arm is None:
+        from shared.live.robot import check_arm_name
+
+        default_arm = check_arm_name(str(svc.config.get("robot.arm")),
+                                     f"[robot] arm (from {svc.config.sources.get('robot.arm', 'defaults')})")
+    else:
+        default_arm = fixed_arm
     active: dict[str, Any] = {}
 
     try:
@@ -119,7 +137,27 @@ def run(svc: Service, args: argparse.Namespace) -> int:
                                        message_backlog_size=args.backlog)
     except Exception as exc:  # a port in use, an address not on this host
         raise ConfigError(f"cannot serve Foxglove on {args.host}:{args.port}: {exc}") from None
-    view = LiveView(args.decimate)
+    view = LiveView(args.decimate, arm=default_arm)
+    svc.log.info("drawing arm", extra={"arm": default_arm, "fixed": fixed_arm is not None})
+    announced = {"arm": None}
+
+    def follow_arm() -> None:
+        info = robot_info.latest()
+        if info is None or info.arm == announced["arm"]:
+            return
+        announced["arm"] = info.arm
+        view.robot_info(info)
+        if fixed_arm is not None:
+            if info.arm != fixed_arm:
+                svc.log.warning("the robot announces another arm", extra={"arm": fixed_arm, "announced": info.arm})
+            return
+        try:
+            view.set_arm(info.arm)
+        except ValueError as exc:  # a name this version does not know: keep drawing the one before
+            svc.stats.count("unknown_arms")
+            svc.log.error("cannot draw the announced arm", extra={"announced": info.arm, "error": str(exc)})
+            return
+        svc.log.info("drawing arm", extra={"arm": info.arm, "fixed": False})
     url = f"ws://{args.host}:{server.port}"
     svc.log.info("serving foxglove", extra={"url": url, "port": server.port, "tick_hz": args.tick_hz,
                                             "decimate": args.decimate, "ring_capacity": capacity})
@@ -175,6 +213,7 @@ def run(svc: Service, args: argparse.Namespace) -> int:
             guarded("tracker", view.actual, drained("tracker"))
             guarded("features", view.features, drained("features"))
             guarded("decoded", view.decoded, drained("decoded"))
+            guarded("arm", follow_arm)
             guarded("robot", view.robot, newest("joint_state"), newest("ee"), newest("target"))
             svc.stats.set("display_messages", float(view.logged))
             svc.stats.count("ticks")

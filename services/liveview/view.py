@@ -19,7 +19,11 @@ topic                  schema                                   plot / panel
 ``/robot/joints``      ``foxglove.JointStates``                 joint angles
 ``/robot/scene``       ``foxglove.SceneUpdate``                 3D panel: the arm, its hand and target
 ``/eeg/info``          ``neurogaze.v1.StreamInfo``              channel names (also ``/tracker/info``)
+``/robot/info``        ``neurogaze.v1.RobotInfo``               the arm the robot announces, its joints
 =====================  =======================================  =======================================
+
+The scene draws the arm set by :meth:`LiveView.set_arm` (a name of :mod:`shared.robot.arms`; the
+PA-10 by default): a line through its base, joint origins and tool, from that arm's own kinematics.
 
 The neurogaze topics carry the bus schemas themselves (protobuf, the FileDescriptorSet of
 :mod:`shared.messages`), so Foxglove decodes them as it decodes our MCAP files.  Each display
@@ -140,14 +144,18 @@ class LiveView:
         Where the channels are created (the global context, which the WebSocket server of
         ``foxglove.start_server`` serves, if None).
     kinematics : object, optional
-        A :class:`shared.robot.model.Kinematics` for the arm in the 3D scene (built on first use).
+        A :class:`shared.robot.model.Kinematics` for the arm in the 3D scene (built on first use from
+        ``arm``).
+    arm : str
+        The registered arm drawn in the 3D scene (``pa10`` by default; :meth:`set_arm` changes it).
 
     Notes
     -----
     Not thread-safe: one display loop calls it.  Every method takes what a tick drained, in order.
     """
 
-    def __init__(self, factor: int = 10, context: foxglove.Context | None = None, kinematics: Any = None) -> None:
+    def __init__(self, factor: int = 10, context: foxglove.Context | None = None, kinematics: Any = None,
+                 arm: str = "pa10") -> None:
         if factor < 1:
             raise ValueError(f"decimation factor must be at least 1, got {factor}")
         self.factor = int(factor)
@@ -171,6 +179,7 @@ class LiveView:
         self._filter: EegDisplayFilter | None = None
         self._filter_next = -1
         self._kinematics = kinematics
+        self.arm = arm
         self._joint_names: list[str] | None = None
         self._target: np.ndarray | None = None
         self._ee: np.ndarray | None = None
@@ -269,6 +278,24 @@ class LiveView:
         self.scene_ch.log(self._scene(points, stamp), log_time=when)
         self.logged += 1
 
+    def set_arm(self, name: str) -> None:
+        """Draw the registered arm ``name`` from now on (ValueError for an unknown name)."""
+        from shared.robot.names import ARM_NAMES
+
+        if name not in ARM_NAMES:
+            raise ValueError(f"arm: expected one of {', '.join(ARM_NAMES)}, got {name!r}")
+        if name != self.arm:
+            self.arm = name
+            self._kinematics = None  # built from the new arm on the next joint state
+            self._joint_names = None
+
+    def robot_info(self, msg: Any) -> None:
+        """The robot's :class:`RobotInfo` on ``/robot/info`` (which arm the scene's joints belong to)."""
+        channel = self._info.get("robot")
+        if channel is None:
+            channel = self._info["robot"] = _channel("/robot/info", messages.RobotInfo, self._context)
+        self._log(channel, msg, msg.header.acq_time_ns or None)
+
     def _names(self, n: int) -> list[str]:
         if self._joint_names is None or len(self._joint_names) != n:
             kin = self._kin()
@@ -280,9 +307,9 @@ class LiveView:
 
     def _kin(self) -> Any:
         if self._kinematics is None:
-            from shared.robot.model import Kinematics  # Pinocchio: loaded once, on the first joint state
+            from shared.robot.arms import get_arm  # MuJoCo and Pinocchio: loaded once, on the first joint state
 
-            self._kinematics = Kinematics()
+            self._kinematics = get_arm(self.arm).kinematics()
         return self._kinematics
 
     def _arm_points(self, q: np.ndarray) -> np.ndarray | None:
@@ -307,7 +334,7 @@ class LiveView:
         arm = LinePrimitive(pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=identity),
                             thickness=0.04, points=[Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points],
                             color=Color(r=0.8, g=0.8, b=0.8, a=1.0))
-        entity = SceneEntity(timestamp=stamp, frame_id="base", id="pa10", lines=[arm], spheres=spheres)
+        entity = SceneEntity(timestamp=stamp, frame_id="base", id=self.arm, lines=[arm], spheres=spheres)
         return SceneUpdate(entities=[entity])
 
     # --- logging ----------------------------------------------------------------------------------

@@ -37,6 +37,7 @@ __all__ = [
     "StreamHealth",
     "Health",
     "StreamInfo",
+    "RobotInfo",
     "Anchor",
     "EventKind",
     "ServiceState",
@@ -77,6 +78,7 @@ StreamHealth = _cls("StreamHealth")
 Health = _cls("Health")
 StreamInfo = _cls("StreamInfo")
 Anchor = _cls("Anchor")
+RobotInfo = _cls("RobotInfo")
 
 
 class _Enum:
@@ -120,6 +122,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         Health,
         StreamInfo,
         Anchor,
+        RobotInfo,
     )
 }
 
@@ -191,6 +194,16 @@ def _check_joint_state(msg: Any) -> str | None:
     return None
 
 
+def _check_robot_info(msg: Any) -> str | None:
+    if not msg.arm:
+        return "arm is empty"
+    if not msg.joint_names:
+        return "joint_names is empty"
+    if not 0 < msg.n_task <= len(msg.joint_names):
+        return f"n_task={msg.n_task} for {len(msg.joint_names)} joints"
+    return None
+
+
 def _check_event(msg: Any) -> str | None:
     return "kind is EVENT_KIND_UNSPECIFIED" if msg.kind == 0 else None
 
@@ -211,6 +224,7 @@ _CHECKS: dict[type[Message], Callable[[Any], str | None]] = {
     JointState: _check_joint_state,
     SessionEvent: _check_event,
     StreamInfo: _check_info,
+    RobotInfo: _check_robot_info,
 }
 
 

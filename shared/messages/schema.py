@@ -366,6 +366,20 @@ MESSAGES: tuple[MessageSpec, ...] = (
             _f("dwell_from_index", "uint64", 81, "Sample index from which the person fixates it (anchors start later, once settled)."),
         ),
     ),
+    MessageSpec(
+        "RobotInfo",
+        "Declares the arm a robot (the simulator, or a driver of real hardware) is, once a second, so that "
+        "controllers, sessions, the recorder and the live view use the same arm (issue 18).",
+        (
+            _HEADER,
+            _f("arm", "string", 82, "Registry name of the arm (shared.robot.arms): 'pa10', 'panda', 'xarm7', 'ur5', 'jaco', 'so101'."),
+            _f("title", "string", 83, "Maker and model, e.g. 'Franka Emika Panda'."),
+            _r("joint_names", "string", 84, "The joints of JointState and JointCommand, in their order."),
+            _f("n_task", "uint32", 85, "d of eq. (25): the first n_task joints follow the target."),
+            _f("description", "string", 86, "Where the arm's description (URDF or MJCF) comes from."),
+            _f("end_effector", "string", 87, "The description's end-effector link (or site)."),
+        ),
+    ),
 )
 
 _MESSAGE_NAMES = {m.name for m in MESSAGES}

@@ -57,6 +57,8 @@ def _filled(cls, seed: int = 1):
         msg.y.extend([0.5, -0.5])
     if cls is m.StreamInfo:
         msg.n_channels = 3
+    if cls is m.RobotInfo:
+        msg.n_task = 2
     return msg
 
 
