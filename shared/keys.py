@@ -98,7 +98,7 @@ STREAMS: tuple[StreamKey, ...] = (
     StreamKey("robot/ee_state", "EndEffectorState", "simulator", "recorder", _LOSSLESS,
               "end-effector pose Z of eq. 25"),
     StreamKey("robot/info", "RobotInfo", "simulator", "controller, session, liveview, recorder", _LOSSLESS,
-              "the arm the robot is (name, joints), at start and every second; a controller of another arm refuses it"),
+              "the arm the robot is (name, joints), at start and four times a second; a controller of another arm refuses it"),
     StreamKey("session/events", "SessionEvent", "session", "all, recorder", _LOSSLESS,
               "session, phase and trial boundaries"),
     StreamKey("model/announce", "ModelAnnouncement", "session, trainer", "decoder, recorder", _LOSSLESS,

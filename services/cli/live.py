@@ -293,7 +293,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
         wait_for_services(svc.session, site, wait_for, timeout=opts.timeout)
     except TimeoutError as exc:
         raise UserError(str(exc)) from None
-    # The arm the robot announces (once a second): into the session's metadata and report.  With a
+    # The arm the robot announces (four times a second): into the session's metadata and report.  With a
     # simulator among the services there must be one; `up --arm` also checks it is the one asked for.
     expected_arm = getattr(opts, "arm", None)
     with robot_arrived:

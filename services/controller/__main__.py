@@ -16,11 +16,13 @@ Joint states are newest-only: they wait in a Zenoh ring of one, and each command
 (500 callbacks a second fewer on the controller's receiving thread), and a state replaced before it
 was read is counted as ``superseded`` in health, not as lost.
 
-The arms must agree: the robot announces its arm on ``robot/info``; while the newest announcement
-names another arm (or none has come yet and a joint state has another joint count), the controller
-commands nothing, logs an error saying both arms (:func:`shared.live.robot.arm_mismatch`) and counts
-``arm_mismatch`` (``bad_joint_states`` for a state of the wrong length).  Not commanding is the
-safe side: the robot's own command timeout then holds it still.  It commands as soon as they agree.
+The arms must agree: the robot announces its arm on ``robot/info`` (four times a second).  Until
+an announcement has come the controller commands nothing (counted as ``no_robot_info``: the PA-10,
+Panda and xArm7 all have seven joints, so a joint state alone does not tell them apart); while the
+newest names another arm it commands nothing, logs an error saying both arms
+(:func:`shared.live.robot.arm_mismatch`) and counts ``arm_mismatch``; a joint state of another
+length is refused too (``bad_joint_states``).  Not commanding is the safe side: the robot's own
+command timeout then holds it still.  It commands as soon as they agree.
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ def run(svc: Service, _args: Any) -> int:
     svc.log.info("arm", extra={"arm": arm.name, "joints": list(arm.joints), "task_joints": list(arm.task_joints)})
     n_joints = arm.n_joints
     # The robot's arm as it announced it: None before any announcement, "" once it agrees, else why not.
-    refusal: dict[str, Any] = {"why": None, "logged": 0, "bad_states": 0}
+    refusal: dict[str, Any] = {"why": None, "logged": 0}
     info_sub: Any = None  # set below, before any command can run
     max_age_ns = int(float(cfg["max_position_age_s"]) * 1e9)
     stale = {"n": 0}
@@ -85,6 +87,9 @@ def run(svc: Service, _args: Any) -> int:
                     svc.log.info("the robot announces this arm", extra={"arm": info.arm})
                     refusal["logged"] = 0
                 refusal["why"] = why
+        if refusal["why"] is None:
+            svc.stats.count("no_robot_info")  # not yet known which arm the robot is
+            return
         if refusal["why"]:
             refuse("arm_mismatch", refusal["why"])
             return
@@ -92,7 +97,6 @@ def run(svc: Service, _args: Any) -> int:
         if state is not None:
             if len(state.position_rad) != n_joints:
                 joint["q"] = None  # never command from a state of another arm
-                refusal["bad_states"] += 1
                 refuse("bad_joint_states", f"a joint state of {len(state.position_rad)} joints arrived; the "
                                            f"{arm.name} has {n_joints}: start both with the same --arm")
                 return
@@ -194,9 +198,9 @@ def parser() -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from shared.live.robot import arm_overrides
+    from shared.live.robot import arm_overrides, configured_arm_name
 
-    return service_main(NAME, run, argv, parser=parser(), overrides=arm_overrides)
+    return service_main(NAME, run, argv, parser=parser(), overrides=arm_overrides, check_config=configured_arm_name)
 
 
 if __name__ == "__main__":

@@ -123,13 +123,7 @@ def run(svc: Service, args: argparse.Namespace) -> int:
              for s in ("eeg", "emg", "tracker")}
     robot_info = svc.subscribe(keys.robot_info(site), messages.RobotInfo, None, policy=ring, capacity=1)
     fixed_arm = args.arm
-    if fixed_arm is None:
-        from shared.live.robot import check_arm_name
-
-        default_arm = check_arm_name(str(svc.config.get("robot.arm")),
-                                     f"[robot] arm (from {svc.config.sources.get('robot.arm', 'defaults')})")
-    else:
-        default_arm = fixed_arm
+    default_arm = fixed_arm or str(svc.config.get("robot.arm"))  # checked by serve() before the bus opened
     active: dict[str, Any] = {}
 
     try:
@@ -143,10 +137,12 @@ def run(svc: Service, args: argparse.Namespace) -> int:
 
     def follow_arm() -> None:
         info = robot_info.latest()
-        if info is None or info.arm == announced["arm"]:
+        if info is None:
+            return
+        view.robot_info(info)  # on /robot/info, as the stream descriptions: for clients that join late
+        if info.arm == announced["arm"]:
             return
         announced["arm"] = info.arm
-        view.robot_info(info)
         if fixed_arm is not None:
             if info.arm != fixed_arm:
                 svc.log.warning("the robot announces another arm", extra={"arm": fixed_arm, "announced": info.arm})
@@ -239,7 +235,9 @@ def serve(args: argparse.Namespace) -> int:
     :func:`shared.service.run_service` with parsed flags, so that ``neurogaze liveview`` can parse
     them as its own sub-command's.
     """
-    return run_service(NAME, run, args, check=_check)
+    from shared.live.robot import configured_arm_name
+
+    return run_service(NAME, run, args, check=_check, check_config=configured_arm_name)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,7 +7,7 @@ and publishes the joint state and the end-effector position after each step.  If
 arrived for ``[simulator] command_timeout_s`` (the controller died), the joints are commanded to zero
 velocity: a last resort behind the controller's own smooth-stop watchdog.  ``[simulator] realtime =
 false`` steps as fast as possible (for tests of the physics alone).  It announces its arm on
-``robot/info`` at start and every second (:func:`shared.live.robot.robot_info`); a command of
+``robot/info`` at start and four times a second (:func:`shared.live.robot.robot_info`); a command of
 another joint count is refused, counted (``bad_commands``) and logged with both counts.
 """
 
@@ -23,8 +23,9 @@ from shared import keys, messages
 from shared.service import QueuePolicy, Service, service_main, service_parser
 
 NAME = "simulator"
-# Steps between two robot/info announcements (1 s at 500 Hz).
-_INFO_EVERY = 500
+# Steps between two robot/info announcements (0.25 s at 500 Hz): a controller (re)started waits at
+# most this long to learn the arm before it commands.
+_INFO_EVERY = 125
 
 
 def run(svc: Service, _args: Any) -> int:
@@ -85,7 +86,7 @@ def run(svc: Service, _args: Any) -> int:
                 stopped_for_timeout = False
             state = sim.step(cmd)
             now = time.time_ns()
-            if k % _INFO_EVERY == 0:  # at start and every second, for receivers that join late
+            if k % _INFO_EVERY == 0:  # at start and four times a second, for receivers that join late
                 info.header.sample_index, info.header.acq_time_ns = k, now
                 info_pub.put(info)
             if ee_pub.wanted:  # read by the recorder and the live view only
@@ -114,9 +115,9 @@ def parser() -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from shared.live.robot import arm_overrides
+    from shared.live.robot import arm_overrides, configured_arm_name
 
-    return service_main(NAME, run, argv, parser=parser(), overrides=arm_overrides)
+    return service_main(NAME, run, argv, parser=parser(), overrides=arm_overrides, check_config=configured_arm_name)
 
 
 if __name__ == "__main__":

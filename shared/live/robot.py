@@ -6,7 +6,7 @@ name and loads the arm, refusing an unknown one with a :class:`ConfigError` that
 value came from and lists the names.
 
 The simulator (the robot) announces its arm on ``robot/info`` (:func:`robot_info`, at start and
-every second, as acquisition announces its streams).  Everyone else checks against it:
+four times a second, as acquisition announces its streams once a second).  Everyone else checks against it:
 
 * the controller refuses to command a robot of another arm (:func:`arm_mismatch` gives the one-line
   reason it logs and counts): eq. (25) of one arm on the joints of another is wrong even when the
@@ -27,7 +27,8 @@ from shared.service.config import Config, ConfigError
 if TYPE_CHECKING:
     from shared.robot.arms import Arm
 
-__all__ = ["ARM_KEY", "arm_overrides", "check_arm_name", "configured_arm", "robot_info", "arm_mismatch"]
+__all__ = ["ARM_KEY", "arm_overrides", "check_arm_name", "configured_arm_name", "configured_arm", "robot_info",
+           "arm_mismatch"]
 
 #: The configuration key of the arm.
 ARM_KEY = "robot.arm"
@@ -47,6 +48,13 @@ def arm_overrides(args: Any) -> dict[str, Any]:
     return {ARM_KEY: getattr(args, "arm", None)}
 
 
+def configured_arm_name(config: Config) -> str:
+    """The name of ``[robot] arm``, checked (:class:`ConfigError` saying where an unknown one came
+    from); loads nothing, so a service can refuse it before it opens a Zenoh session."""
+    name = str(config.get(ARM_KEY))
+    return check_arm_name(name, f"[robot] arm (from {config.sources.get(ARM_KEY, 'defaults')})")
+
+
 def configured_arm(config: Config) -> "Arm":
     """The arm of ``[robot] arm``, loaded (:func:`shared.robot.arms.get_arm`).
 
@@ -58,10 +66,8 @@ def configured_arm(config: Config) -> "Arm":
     """
     from shared.robot.arms import ArmsExtraMissing, get_arm
 
-    name = str(config.get(ARM_KEY))
-    source = config.sources.get(ARM_KEY, "defaults")
-    where = "--arm" if source == "command line" else f"[robot] arm (from {source})"
-    check_arm_name(name, where)
+    name = configured_arm_name(config)
+    where = f"[robot] arm (from {config.sources.get(ARM_KEY, 'defaults')})"
     try:
         return get_arm(name)
     except ArmsExtraMissing as exc:

@@ -368,7 +368,7 @@ MESSAGES: tuple[MessageSpec, ...] = (
     ),
     MessageSpec(
         "RobotInfo",
-        "Declares the arm a robot (the simulator, or a driver of real hardware) is, once a second, so that "
+        "Declares the arm a robot (the simulator, or a driver of real hardware) is, four times a second, so that "
         "controllers, sessions, the recorder and the live view use the same arm (issue 18).",
         (
             _HEADER,

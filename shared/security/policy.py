@@ -103,13 +103,13 @@ ROLES: Mapping[str, Access] = {
                             publish=("features",), query=("model/current",)),
     "decoder": Access(subscribe=("features", "model/announce", "anchors"), publish=("decoder/position",),
                       query=("model/current",)),
-    "controller": Access(subscribe=("decoder/position", "robot/joint_state", "session/events"),
+    "controller": Access(subscribe=("decoder/position", "robot/joint_state", "robot/info", "session/events"),
                          publish=("robot/target", "robot/command")),
-    "simulator": Access(subscribe=("robot/command",), publish=("robot/joint_state", "robot/ee_state")),
+    "simulator": Access(subscribe=("robot/command",), publish=("robot/joint_state", "robot/ee_state", "robot/info")),
     # The operator's session: events, the model (announced and served), drift checks, calibration
     # data, scoring.
     "session": Access(publish=("session/events", "model/announce", "anchors"), serve=("model/current",),
-                      subscribe=_SIGNALS + _INFOS + ("decoder/position",),
+                      subscribe=_SIGNALS + _INFOS + ("decoder/position", "robot/info"),
                       watch=("@svc/*/alive",), query=("@svc/*/health", "@svc/catalog/sql")),
     # Everything of the site goes into the session file; finished files go to the catalog owner.
     "recorder": Access(subscribe=("**",), query=("@svc/catalog/index",), watch=("@svc/catalog/alive",)),
@@ -127,7 +127,7 @@ ROLES: Mapping[str, Access] = {
                       subscribe=("@svc/catalog/jobs/*",)),
     # A display served unauthenticated over WebSocket: no raw EEG (deploy/SECURITY.md says how to add it).
     "liveview": Access(subscribe=("tracker/raw", "features", "decoder/position", "robot/joint_state",
-                                  "robot/ee_state", "robot/target") + _INFOS),
+                                  "robot/ee_state", "robot/target", "robot/info") + _INFOS),
     # A person's tools: lake sql/index through the owner, health and liveliness.
     "operator": Access(query=("@svc/*/health", "@svc/catalog/sql", "@svc/catalog/index", "@svc/catalog/registry"),
                        subscribe=("@svc/catalog/jobs/*",), watch=("@svc/*/alive",)),

@@ -428,10 +428,12 @@ def service_main(
     overrides: Callable[[argparse.Namespace], dict[str, Any]] | None = None,
     mode: str | None = None,
     zenoh_section: str = "zenoh",
+    check_config: Callable[[Config], None] | None = None,
 ) -> int:
     """Parse flags (``parser``, default :func:`service_parser`), then :func:`run_service`."""
     args = (parser or service_parser(name)).parse_args(argv)
-    return run_service(name, body, args, overrides=overrides, mode=mode, zenoh_section=zenoh_section)
+    return run_service(name, body, args, overrides=overrides, mode=mode, zenoh_section=zenoh_section,
+                       check_config=check_config)
 
 
 def run_service(
@@ -444,14 +446,16 @@ def run_service(
     zenoh_section: str = "zenoh",
     check: Callable[[argparse.Namespace], None] | None = None,
     name_of: Callable[[Config], str] | None = None,
+    check_config: Callable[[Config], None] | None = None,
 ) -> int:
     """Build the config from parsed flags, run ``body(service, args)`` inside a started :class:`Service`.
 
     The one service shell: every service's ``main`` and the ``neurogaze`` sub-commands that run a
     service (``recorder``, ``trainer``, ``liveview``) come through here.  ``overrides(args)`` maps the
     service's own flags to dotted configuration keys (None: flag absent); ``check(args)`` may refuse
-    flags with a :class:`ConfigError`; ``name_of(config)`` names the service from its configuration
-    (default ``name``).
+    flags with a :class:`ConfigError`; ``check_config(config)`` may refuse the resolved
+    configuration the same way, before any Zenoh session opens; ``name_of(config)`` names the
+    service from its configuration (default ``name``).
 
     Returns the exit code: ``body``'s (0 if it returns None), 2 with one line on stderr for a
     configuration or connection problem, 130 after a KeyboardInterrupt outside the service's handler.
@@ -460,6 +464,8 @@ def run_service(
         if check is not None:
             check(args)
         config = config_from_args(args, overrides(args) if overrides else None)
+        if check_config is not None:
+            check_config(config)
         service_name = name_of(config) if name_of is not None else name
         with Service(service_name, config, mode=mode, zenoh_section=zenoh_section) as service:
             code = body(service, args)
