@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from services.cli.robot import ARM_CHOICES
-from shared.robot import description
-from shared.robot.arms import ARM_NAMES, ARMS, Arm, ArmsExtraMissing, get_arm
+from shared.robot import description, names
+from shared.robot.arms import ARM_NAMES, ARMS, DEFAULT_ARM, Arm, ArmsExtraMissing, get_arm
 from shared.robot.model import END_EFFECTOR
 
 ARM_IDS = list(ARM_NAMES)
@@ -36,6 +36,7 @@ def _random_configurations(arm: Arm, n: int, seed: int) -> np.ndarray:
 def test_the_registry_holds_exactly_the_six_names_scripts_depend_on():
     assert ARM_NAMES == ("pa10", "panda", "xarm7", "ur5", "jaco", "so101")
     assert ARM_CHOICES == ARM_NAMES  # the command line's copy (kept so --help loads no MuJoCo)
+    assert names.ARM_NAMES == ARM_NAMES and names.DEFAULT_ARM == DEFAULT_ARM  # the services' --arm copy
     with pytest.raises(ValueError, match="pa10, panda, xarm7, ur5, jaco, so101"):
         get_arm("kuka")
     assert get_arm() is get_arm("pa10") is get_arm(get_arm("pa10"))  # one cached Arm per name
@@ -241,6 +242,27 @@ def test_robot_track_on_another_arm_reports_it_and_the_two_libraries_agree(name)
     assert result["arm"] == name
     assert 0.0 <= result["fk_mujoco_pinocchio_m"] < 1e-9
     assert 0.0 < result["rmse_mm"] < 1.0
+
+
+def test_robot_track_renders_and_animates_the_chosen_arm(tmp_path):
+    # The same path on two arms: the frames differ (the SO-101 is a third of the PA-10's size), and
+    # the SO-101's frame is what its own simulator draws of its final posture.
+    from PIL import Image
+
+    frames = {}
+    for name in ("pa10", "so101"):
+        png, gif = tmp_path / f"{name}.png", tmp_path / f"{name}.gif"
+        proc = _neurogaze("robot", "track", "--arm", name, "--path", "reach", "--seconds", "0.5", "--render", str(png),
+                          "--video", str(gif), "--json")
+        assert proc.returncode == 0, proc.stderr
+        result = json.loads(proc.stdout)
+        assert result["arm"] == name and result["render"] == str(png) and result["video"] == str(gif)
+        frames[name] = np.asarray(Image.open(png).convert("RGB"), dtype=int)
+        with Image.open(gif) as animation:
+            assert animation.n_frames >= 10
+    assert frames["pa10"].shape == frames["so101"].shape
+    differ = np.abs(frames["pa10"] - frames["so101"]).sum(axis=2) > 30
+    assert differ.mean() > 0.02, differ.mean()
 
 
 def test_robot_track_unknown_arm_is_refused():
