@@ -15,14 +15,34 @@ For each arm of :mod:`shared.robot.arms` (the PA-10 first, as the reference):
    the PA-10's in the same run.  Targets: PA-10 median under 10 us; the 7-joint arms' under 15 us,
    i.e. at most 1.5 times the PA-10's (the ratio is the figure that survives a loaded machine).
 
-Run: ``MUJOCO_GL=egl .venv/bin/python benchmarks/bench_arms.py [--json]`` (needs the ``arms`` extra).
+4. A whole live session on the arm: ``neurogaze up --arm NAME`` (router, the five services, the
+   recorder and the catalog owner as processes over Zenoh; the synthetic subject B, seed 1, so each
+   arm's session decodes the same recording), with ``--calibration-seconds`` (60 by default: two
+   30 s recordings) and ``--test-seconds`` (30); ``--force``: the model is used without fit's
+   acceptance rule (which refuses one model in four of two 30 s recordings), so no run aborts.
+   Its CC and RMSE per axis (eqs. 26-27, as ``up --json`` reports them: the decoder does not depend
+   on the arm, so these agree across arms up to the live chain's timing), and from the session's
+   MCAP file how closely the arm followed the decoded trajectory: the RMS distance (mm) between
+   its end effector and the newest target (the decoded position after the workspace map) at each
+   simulator step of the test phase after its first 3 s (the arm waits at home until the first
+   decoded position, which comes just before the test phase: its way from there is not following).
+5. One frame per arm (``--frames-dir``, default ``docs/arms``: ``<name>.png``): the arm rendered by
+   MuJoCo at its last recorded joint state of that session, with the decoded targets of the last
+   5 s (orange) and the end effector's path (green) drawn in.
+
+Run: ``MUJOCO_GL=egl .venv/bin/python benchmarks/bench_arms.py [--json] [--no-sessions]`` (needs the
+``arms`` extra).  One session at a time (about 2 minutes each on this machine).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -54,18 +74,18 @@ def bench_tracking(name: str) -> dict[str, object]:
     return figures
 
 
-def bench_steps(n: int) -> dict[str, dict[str, float]]:
-    """Controller step times of every arm, interleaved in blocks of 500 steps."""
+def bench_steps(n: int, names: list[str]) -> dict[str, dict[str, float]]:
+    """Controller step times of the arms ``names`` (the PA-10 among them), interleaved in blocks of 500 steps."""
     replays = {}
-    for name in ARM_NAMES:
+    for name in names:
         run = run_closed_loop("figure8", n * 0.002, arm=name)
         replays[name] = (get_arm(name).controller(), run.desired, run.q, run.qdot, run.times)
-    times = {name: np.empty(n, dtype=np.int64) for name in ARM_NAMES}
+    times = {name: np.empty(n, dtype=np.int64) for name in names}
     perf = time.perf_counter_ns
     block = 500
     for start in range(0, n, block):
         stop = min(n, start + block)
-        for name in ARM_NAMES:
+        for name in names:
             ctrl, targets, qs, qdots, ts = replays[name]
             out = times[name]
             step = ctrl.step
@@ -75,23 +95,101 @@ def bench_steps(n: int) -> dict[str, dict[str, float]]:
                 out[k] = perf() - t0
     warm = n // 10
     result = {}
-    for name in ARM_NAMES:
+    for name in names:
         us = times[name][warm:] / 1000.0
         result[name] = {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99))}
     ref = result["pa10"]
-    for name in ARM_NAMES:
+    for name in names:
         result[name]["median_ratio_to_pa10"] = result[name]["median_us"] / ref["median_us"]
         result[name]["p99_ratio_to_pa10"] = result[name]["p99_us"] / ref["p99_us"]
     return result
+
+
+ROOT = Path(__file__).resolve().parents[1]
+NEUROGAZE = str(Path(sys.executable).with_name("neurogaze"))
+# Seconds of decoded targets drawn into each arm's frame.
+FRAME_TRAIL_S = 5.0
+# Seconds at the start of the test phase left out of the following error (the arm's way from home).
+FOLLOW_SETTLE_S = 3.0
+
+
+def bench_session(name: str, calibration_s: float, test_s: float, workdir: Path, frames_dir: Path | None) -> dict:
+    """``neurogaze up --arm name`` and what its report and MCAP file say (see the module notes)."""
+    from storage.mcap_reader import iter_messages
+
+    lake = workdir / name / "lake"
+    cmd = [NEUROGAZE, "up", "--arm", name, "--calibration-seconds", f"{calibration_s:g}", "--test-seconds",
+           f"{test_s:g}", "--force", "--json", "--timeout", "120", "--lake", str(lake),
+           "--keep-logs", str(workdir / name / "logs")]
+    started = time.monotonic()
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=calibration_s + test_s + 600, cwd=ROOT)
+    if r.returncode != 0:
+        raise RuntimeError(f"neurogaze up --arm {name} failed ({r.returncode}): {r.stderr[-2000:]}")
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    if out["arm"] != name:
+        raise RuntimeError(f"neurogaze up --arm {name} ran arm {out['arm']!r}")
+    test = out["session"]["test"]
+    path = lake / out["recording"]["path"]
+    first, end = test["first_index"], test["end_index"]
+    targets = [(m.message.header.acq_time_ns, (m.message.x_m, m.message.y_m, m.message.z_m))
+               for m in iter_messages(path, ["/robot/target"]) if first <= m.message.header.sample_index < end]
+    if not targets:
+        raise RuntimeError(f"{path}: no robot targets in the test phase")
+    t_first, t_last = targets[0][0], targets[-1][0]
+    ee = [(m.message.header.acq_time_ns, (m.message.x_m, m.message.y_m, m.message.z_m))
+          for m in iter_messages(path, ["/robot/ee_state"]) if t_first <= m.message.header.acq_time_ns <= t_last]
+    joints = [(m.message.header.acq_time_ns, list(m.message.position_rad))
+              for m in iter_messages(path, ["/robot/joint_state"]) if t_first <= m.message.header.acq_time_ns <= t_last]
+    tt = np.array([t for t, _ in targets])
+    T = np.array([p for _, p in targets])
+    te = np.array([t for t, _ in ee])
+    P = np.array([p for _, p in ee])
+    newest = np.searchsorted(tt, te, side="right") - 1  # the newest target at each simulator step
+    # The arm waits at home until the first decoded position, which comes just before the test phase
+    # starts: the first seconds are its reach to the decoded trajectory, not the following of it.
+    keep = (newest >= 0) & (te >= t_first + FOLLOW_SETTLE_S * 1e9)
+    follow_mm = float(np.sqrt(np.mean(np.sum((P[keep] - T[newest[keep]]) ** 2, axis=1)))) * 1000.0
+    figures = {
+        "cc": test["cc"], "rmse_cm": test["rmse_cm"],
+        "robot_follow_rmse_mm": follow_mm, "targets": int(tt.size), "ee_states": int(te.size),
+        "commands_received": out["streams"]["robot/command"]["received"],
+        "latency_p50_ms": out["latency_ms"]["p50"], "session_s": round(time.monotonic() - started, 1),
+    }
+    if frames_dir is not None:
+        sim = get_arm(name).simulator()
+        try:
+            sim.reset(joints[-1][1])
+            trail = tt >= tt[-1] - FRAME_TRAIL_S * 1e9
+            frame = sim.render(paths=[(T[trail], (0.9, 0.45, 0.1, 1.0)),
+                                      (P[te >= tt[-1] - FRAME_TRAIL_S * 1e9], (0.1, 0.65, 0.25, 1.0))])
+        finally:
+            sim.close()
+        from shared.robot.simulator import save_png
+
+        frames_dir.mkdir(parents=True, exist_ok=True)
+        save_png(frames_dir / f"{name}.png", frame)
+        frame_path = (frames_dir / f"{name}.png").resolve()
+        figures["frame"] = str(frame_path.relative_to(ROOT) if frame_path.is_relative_to(ROOT) else frame_path)
+    return figures
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=10000, help="controller steps to time per arm")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--no-sessions", action="store_true", help="skip the live `neurogaze up --arm` sessions")
+    parser.add_argument("--calibration-seconds", type=float, default=60.0, help="each session's calibration (default 60)")
+    parser.add_argument("--test-seconds", type=float, default=30.0, help="each session's test phase (default 30)")
+    parser.add_argument("--frames-dir", type=Path, default=ROOT / "docs" / "arms",
+                        help="where each arm's frame goes as <name>.png (default docs/arms)")
+    parser.add_argument("--arms", default=",".join(ARM_NAMES), help="comma-separated arms (default: all)")
     args = parser.parse_args()
+    names = [a.strip() for a in args.arms.split(",") if a.strip()]
+    unknown = [a for a in names if a not in ARM_NAMES]
+    if unknown or "pa10" not in names:
+        parser.error(f"--arms: expected names of {', '.join(ARM_NAMES)} including pa10 (the reference), got {args.arms!r}")
     figures: dict[str, dict[str, object]] = {}
-    for name in ARM_NAMES:
+    for name in names:
         arm = get_arm(name)
         figures[name] = {
             "joints": arm.n_joints,
@@ -99,8 +197,15 @@ def main() -> int:
             "reach_m": arm.reach,
             **bench_tracking(name),
         }
-    for name, step in bench_steps(args.steps).items():
+    for name, step in bench_steps(args.steps, names).items():
         figures[name]["controller_step"] = step
+    if not args.no_sessions:
+        with tempfile.TemporaryDirectory(prefix="bench_arms_") as tmp:
+            for name in ARM_NAMES:
+                if name in names:
+                    print(f"[bench_arms] neurogaze up --arm {name}", file=sys.stderr, flush=True)
+                    figures[name]["session"] = bench_session(name, args.calibration_seconds, args.test_seconds,
+                                                             Path(tmp), args.frames_dir)
 
     checks = []
     for name, f in figures.items():
@@ -136,6 +241,17 @@ def main() -> int:
     print(f"  targets: RMSE with feed-forward < {RMSE_TARGET_MM:g} mm on every arm; PA-10 step median < "
           f"{PA10_STEP_TARGET_US:g} us; 7-joint arms' < {SEVEN_JOINT_STEP_TARGET_US:g} us "
           f"(<= {SEVEN_JOINT_STEP_TARGET_US / PA10_STEP_TARGET_US:g}x the PA-10's); FK agreement < 1e-9 m")
+    if not args.no_sessions:
+        print(f"whole sessions: neurogaze up --arm NAME --calibration-seconds {args.calibration_seconds:g} "
+              f"--test-seconds {args.test_seconds:g} --force (subject B, seed 1)")
+        print(f"{'arm':6s} | {'CC x/y/z':>20s} | {'RMSE cm x/y/z':>20s} | {'arm follows decoded, RMS mm':>27s} | frame")
+        for name, f in figures.items():
+            sess = f.get("session")
+            if not isinstance(sess, dict):
+                continue
+            cc, rm = sess["cc"], sess["rmse_cm"]
+            print(f"{name:6s} | {cc['x']:6.3f} {cc['y']:6.3f} {cc['z']:6.3f} | {rm['x']:6.2f} {rm['y']:6.2f} {rm['z']:6.2f} | "
+                  f"{sess['robot_follow_rmse_mm']:27.2f} | {sess.get('frame', '')}")
     print("  all targets met" if ok else "  TARGET MISSED")
     return 0 if ok else 1
 
