@@ -322,6 +322,7 @@ def make_session_report(path: str | os.PathLike[str], out_dir: str | os.PathLike
     spec = phase.position_filter
     meta: dict[str, Any] = {
         "session_id": s.get("session_id", ""), "subject": s.get("subject", ""), "experiment": s.get("experiment", ""),
+        **({"arm": s["arm"] or "none announced"} if "arm" in s else {}),  # files from before issue 18 have none
         "site": s.get("site", ""), "started": _iso(s.get("start_ns", "")), "recording": phase.path.name,
         "model": phase.model_version,
         "test phase samples (acquisition index)": f"{phase.window[0]} to {phase.window[1] - 1}",

@@ -201,6 +201,8 @@ def test_up_with_another_arm_records_it_in_the_report_the_file_and_the_catalog(t
     assert channels["/robot/info"].messages >= 6 * 4 and channels["/robot/info"].message_type == "neurogaze.v1.RobotInfo"
     [config] = [m.data for m in summary.metadata if m.name == "configuration"][-1:]
     assert json.loads(config["session"])["arm"] == "panda"
+    # The session's report, made by the recorder from the file alone, names the arm.
+    assert '<td class="k">arm</td><td style="text-align:left">panda</td>' in (lake / rec["report"]).read_text()
     # The catalog (its owner has exited: the file opens here).
     q = subprocess.run([NEUROGAZE, "lake", "sql", "--lake", str(lake), "--via", "local", "--format", "json",
                         "SELECT s.session_id, s.arm, r.arm AS recording_arm FROM sessions s JOIN recordings r USING (session_id)"],
