@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -129,7 +130,15 @@ def bench_session(name: str, calibration_s: float, test_s: float, workdir: Path,
     if out["arm"] != name:
         raise RuntimeError(f"neurogaze up --arm {name} ran arm {out['arm']!r}")
     test = out["session"]["test"]
-    path = lake / out["recording"]["path"]
+    rec = out.get("recording") or {}
+    if rec.get("indexed"):
+        path = lake / rec["path"]
+    else:  # not (yet) indexed: the recorder's file itself, by its session id
+        found = sorted(lake.rglob(f"{out['session']['session_id']}*.mcap"))
+        if not found:
+            raise RuntimeError(f"neurogaze up --arm {name}: no recording of the session under {lake} "
+                               f"({rec.get('note', 'not indexed')}); logs in {workdir / name / 'logs'}")
+        path = found[0]
     first, end = test["first_index"], test["end_index"]
     targets = [(m.message.header.acq_time_ns, (m.message.x_m, m.message.y_m, m.message.z_m))
                for m in iter_messages(path, ["/robot/target"]) if first <= m.message.header.sample_index < end]
@@ -154,6 +163,7 @@ def bench_session(name: str, calibration_s: float, test_s: float, workdir: Path,
         "robot_follow_rmse_mm": follow_mm, "targets": int(tt.size), "ee_states": int(te.size),
         "commands_received": out["streams"]["robot/command"]["received"],
         "latency_p50_ms": out["latency_ms"]["p50"], "session_s": round(time.monotonic() - started, 1),
+        "indexed": bool(rec.get("indexed")),
     }
     if frames_dir is not None:
         sim = get_arm(name).simulator()
@@ -182,12 +192,15 @@ def main() -> int:
     parser.add_argument("--test-seconds", type=float, default=30.0, help="each session's test phase (default 30)")
     parser.add_argument("--frames-dir", type=Path, default=ROOT / "docs" / "arms",
                         help="where each arm's frame goes as <name>.png (default docs/arms)")
-    parser.add_argument("--arms", default=",".join(ARM_NAMES), help="comma-separated arms (default: all)")
+    parser.add_argument("--arms", default=",".join(ARM_NAMES), help="comma-separated arms (default: all; the "
+                        "PA-10's controller step is timed in any case, as the reference)")
+    parser.add_argument("--out", type=Path, help="also write the figures as JSON here, after each arm's session")
     args = parser.parse_args()
     names = [a.strip() for a in args.arms.split(",") if a.strip()]
     unknown = [a for a in names if a not in ARM_NAMES]
-    if unknown or "pa10" not in names:
-        parser.error(f"--arms: expected names of {', '.join(ARM_NAMES)} including pa10 (the reference), got {args.arms!r}")
+    if unknown or not names:
+        parser.error(f"--arms: expected names of {', '.join(ARM_NAMES)}, got {args.arms!r}")
+    timed = ["pa10"] + [n for n in names if n != "pa10"]  # the PA-10 is always timed: the reference
     figures: dict[str, dict[str, object]] = {}
     for name in names:
         arm = get_arm(name)
@@ -197,15 +210,21 @@ def main() -> int:
             "reach_m": arm.reach,
             **bench_tracking(name),
         }
-    for name, step in bench_steps(args.steps, names).items():
-        figures[name]["controller_step"] = step
+    for name, step in bench_steps(args.steps, timed).items():
+        if name in figures:
+            figures[name]["controller_step"] = step
+    if args.out:
+        args.out.write_text(json.dumps({"arms": figures}))
     if not args.no_sessions:
-        with tempfile.TemporaryDirectory(prefix="bench_arms_") as tmp:
-            for name in ARM_NAMES:
-                if name in names:
-                    print(f"[bench_arms] neurogaze up --arm {name}", file=sys.stderr, flush=True)
-                    figures[name]["session"] = bench_session(name, args.calibration_seconds, args.test_seconds,
-                                                             Path(tmp), args.frames_dir)
+        # Kept when a session fails (its services' logs and lake), removed when every one ran.
+        tmp = Path(tempfile.mkdtemp(prefix="bench_arms_"))
+        for name in names:
+            print(f"[bench_arms] neurogaze up --arm {name} (work folder {tmp / name})", file=sys.stderr, flush=True)
+            figures[name]["session"] = bench_session(name, args.calibration_seconds, args.test_seconds, tmp,
+                                                     args.frames_dir)
+            if args.out:  # each session's figures as soon as they are measured
+                args.out.write_text(json.dumps({"arms": figures}))
+        shutil.rmtree(tmp, ignore_errors=True)
 
     checks = []
     for name, f in figures.items():
