@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from services.cli import UserError
+from services.cli.robot import ARM_CHOICES
 from services.session.__main__ import add_session_arguments, print_recording, print_table
 from services.session.conductor import SessionError, recorded, run_session
 from services.session.conductor import progress as _progress
@@ -51,6 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="acquisition pacing: 1 = real time")
     p.add_argument("--keep-logs", metavar="DIR", help="write each service's log to DIR/<service>.log")
     p.add_argument("--view", action="store_true", help="also start the live view: Foxglove on ws://127.0.0.1:8765 (display only)")
+    p.add_argument("--arm", choices=ARM_CHOICES, help="the arm the controller steers and the simulator (and live "
+                   "view) shows (default: [robot] arm of the configuration, pa10; see `neurogaze robot arms`)")
     p.add_argument("--lake", metavar="DIR", help="lake root the recorder writes the session's MCAP file to "
                    "(default: $NEUROGAZE_LAKE, else ~/.local/share/neurogaze/lake)")
     p.add_argument("--no-record", action="store_true", help="do not start the recorder and the catalog owner")
@@ -123,10 +126,12 @@ def _cmd_up(args: argparse.Namespace) -> int:
     scheduling = _realtime_scheduling(args.realtime_priority)
     _progress(f"scheduling of the real-time services: {scheduling['note']}")
     rt = ["--set", f"service.realtime_priority={scheduling['priority']}"]
+    arm = ["--arm", args.arm] if args.arm else []  # else each reads [robot] arm of the configuration
     for name in SERVICES:
-        commands[name] = [python, "-m", f"services.{name}", *common, *rt, *(acq if name == "acquisition" else [])]
+        commands[name] = [python, "-m", f"services.{name}", *common, *rt, *(acq if name == "acquisition" else []),
+                          *(arm if name in ("controller", "simulator") else [])]
     if args.view:  # off by default: display only, never on the real-time path
-        commands["liveview"] = [python, "-m", "services.liveview", *common]
+        commands["liveview"] = [python, "-m", "services.liveview", *common, *arm]
         _progress("live view: connect Foxglove to ws://127.0.0.1:8765")
     recording = not args.no_record
     lake = None
@@ -273,6 +278,7 @@ def _up_summary(report: dict) -> dict:
                                          for q in ("p50", "p99")}}
     return {
         "router": report["router"],
+        "arm": report.get("session", {}).get("arm"),
         "scheduling": report.get("scheduling"),
         "services": {n: {"pid": s.get("pid"), "host": s.get("host"), "model_version": s.get("model_version"),
                          **({"error": s["error"]} if "error" in s else {})} for n, s in services.items()},

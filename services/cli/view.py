@@ -22,7 +22,7 @@ def _run(args: argparse.Namespace) -> int:
 def register(sub: Any) -> None:
     """Add ``neurogaze liveview`` to the command line, with the service's own flags (so ``--help``
     and every flag work as they do for ``python -m services.liveview``)."""
-    from services.liveview.__main__ import add_arguments
+    from services.liveview.options import add_arguments
     from shared.service.config import add_config_arguments
 
     p = sub.add_parser("liveview", help="serve the live streams to Foxglove over WebSocket (python -m services.liveview)",

@@ -22,6 +22,11 @@ Why it cannot slow the real-time chain:
 * it runs at niceness ``--nice`` (10), so that, where the view and the chain compete for a core, the
   scheduler serves the chain first.
 
+The 3D scene draws the arm the robot announces on ``robot/info`` (its joints as a stick figure from
+the arm's own kinematics, :mod:`shared.robot.arms`), switching when the announcement changes; until
+one comes, the arm of ``[robot] arm``.  ``--arm NAME`` draws that arm whatever is announced (and
+logs a warning when the robot announces another).
+
 It is a separate service, off unless started (``neurogaze up --view`` starts it beside the others).
 """
 
@@ -35,44 +40,17 @@ import time
 from typing import Any
 
 from shared import keys, messages
-from shared.service import ConfigError, QueuePolicy, Service, run_service, service_parser
+from services.liveview.options import check_arguments
+from services.liveview.options import parser as options_parser
+from shared.service import ConfigError, QueuePolicy, Service, run_service
 
 NAME = "liveview"
 SAMPLE_RATE_HZ = 500.0
 
 
-def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The live view's own flags (the service shell's are added by :func:`parser`)."""
-    p.add_argument("--host", default="127.0.0.1", help="address the Foxglove WebSocket server binds (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8765, help="its port (default 8765; 0 picks a free one)")
-    p.add_argument("--tick-hz", type=float, default=25.0, help="display updates per second (default 25)")
-    p.add_argument("--decimate", type=int, default=10, help="500 Hz samples per displayed point (default 10)")
-    p.add_argument("--backlog", type=int, default=1024, help="messages kept per slow Foxglove client (default 1024)")
-    p.add_argument("--nice", type=int, default=10,
-                   help="scheduling niceness added to this process (default 10: the real-time chain comes first)")
-    return p
-
-
 def parser(prog: str = "python -m services.liveview") -> argparse.ArgumentParser:
     """Every flag of ``python -m services.liveview``: the service shell's and :func:`add_arguments`'."""
-    p = service_parser(NAME)
-    p.prog = prog
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.description = __doc__
-    return add_arguments(p)
-
-
-def _check(args: argparse.Namespace) -> None:
-    if not (0.5 <= args.tick_hz <= 250.0):
-        raise ConfigError(f"--tick-hz must be between 0.5 and 250, got {args.tick_hz}")
-    if args.decimate < 1:
-        raise ConfigError(f"--decimate must be at least 1, got {args.decimate}")
-    if not (0 <= args.port <= 65535):
-        raise ConfigError(f"--port must be 0-65535, got {args.port}")
-    if args.backlog < 1:
-        raise ConfigError(f"--backlog must be at least 1, got {args.backlog}")
-    if not (0 <= args.nice <= 19):
-        raise ConfigError(f"--nice must be 0-19, got {args.nice}")
+    return options_parser(prog, __doc__)
 
 
 def _drain(sub: Any) -> list[Any]:
@@ -87,6 +65,7 @@ def _drain(sub: Any) -> list[Any]:
 def run(svc: Service, args: argparse.Namespace) -> int:
     import foxglove
 
+    from services.liveview.arm import ArmFollower
     from services.liveview.view import LiveView
 
     # On a machine of two cores the view competes with the chain for CPU, not only for the bus: a
@@ -112,6 +91,9 @@ def run(svc: Service, args: argparse.Namespace) -> int:
     # The stream descriptions (1 Hz) are always taken, so their topics exist before anyone watches.
     infos = {s: svc.subscribe(keys.stream_info(site, s), messages.StreamInfo, None, policy=ring, capacity=1)
              for s in ("eeg", "emg", "tracker")}
+    robot_info = svc.subscribe(keys.robot_info(site), messages.RobotInfo, None, policy=ring, capacity=1)
+    fixed_arm = args.arm
+    default_arm = fixed_arm or str(svc.config.get("robot.arm"))  # checked by serve() before the bus opened
     active: dict[str, Any] = {}
 
     try:
@@ -119,7 +101,9 @@ def run(svc: Service, args: argparse.Namespace) -> int:
                                        message_backlog_size=args.backlog)
     except Exception as exc:  # a port in use, an address not on this host
         raise ConfigError(f"cannot serve Foxglove on {args.host}:{args.port}: {exc}") from None
-    view = LiveView(args.decimate)
+    view = LiveView(args.decimate, arm=default_arm)
+    svc.log.info("drawing arm", extra={"arm": default_arm, "fixed": fixed_arm is not None})
+    follow_arm = ArmFollower(view, fixed_arm, svc.log, svc.stats)
     url = f"ws://{args.host}:{server.port}"
     svc.log.info("serving foxglove", extra={"url": url, "port": server.port, "tick_hz": args.tick_hz,
                                             "decimate": args.decimate, "ring_capacity": capacity})
@@ -175,6 +159,7 @@ def run(svc: Service, args: argparse.Namespace) -> int:
             guarded("tracker", view.actual, drained("tracker"))
             guarded("features", view.features, drained("features"))
             guarded("decoded", view.decoded, drained("decoded"))
+            guarded("arm", follow_arm, robot_info.latest())
             guarded("robot", view.robot, newest("joint_state"), newest("ee"), newest("target"))
             svc.stats.set("display_messages", float(view.logged))
             svc.stats.count("ticks")
@@ -200,7 +185,9 @@ def serve(args: argparse.Namespace) -> int:
     :func:`shared.service.run_service` with parsed flags, so that ``neurogaze liveview`` can parse
     them as its own sub-command's.
     """
-    return run_service(NAME, run, args, check=_check)
+    from shared.live.robot import configured_arm_name
+
+    return run_service(NAME, run, args, check=check_arguments, check_config=configured_arm_name)
 
 
 def main(argv: list[str] | None = None) -> int:

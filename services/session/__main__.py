@@ -41,7 +41,7 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
 def print_table(report: dict) -> None:
     test = report.get("test", {})
     print(f"session {report['session_id']}: subject {report['subject']}, experiment {report['experiment']}, "
-          f"{report['inputs'].upper()} inputs")
+          f"{report['inputs'].upper()} inputs" + (f", arm {report['arm']}" if report.get("arm") else ""))
     m = report.get("model", {})
     if m:
         print(f"model {m['version']}: order {m['order']}, channels {', '.join(m['channels'])}")

@@ -202,6 +202,15 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
     announce = svc.publisher(keys.model_announce(site), messages.ModelAnnouncement)
     for stream in ("eeg", "emg", "tracker"):
         svc.subscribe(keys.stream_info(site, stream), messages.StreamInfo, on_info)
+    robot: dict[str, Any] = {}
+    robot_arrived = threading.Condition()
+
+    def on_robot(msg: Any) -> None:
+        with robot_arrived:
+            robot["info"] = msg
+            robot_arrived.notify_all()
+
+    robot_sub = svc.subscribe(keys.robot_info(site), messages.RobotInfo, on_robot)
     # Only the streams this session uses, and the raw signal only until the model is fitted: every
     # subscription costs CPU on a 2-core machine.  The handlers are short: inline, no thread hop.
     inline = QueuePolicy.INLINE
@@ -219,6 +228,18 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
         wait_for_services(svc.session, site, wait_for, timeout=opts.timeout)
     except TimeoutError as exc:
         raise SessionError(str(exc)) from None
+    # The arm the robot announces (four times a second): into the session's metadata and report.  With a
+    # simulator among the services there must be one; `up --arm` also checks it is the one asked for.
+    expected_arm = getattr(opts, "arm", None)
+    with robot_arrived:
+        if not robot_arrived.wait_for(lambda: "info" in robot, timeout=opts.timeout if "simulator" in wait_for else 2.0) \
+                and "simulator" in wait_for:
+            raise SessionError(f"the simulator announced no arm on robot/info within {opts.timeout:g} s")
+    robot_sub.close()
+    arm = robot["info"].arm if "info" in robot else None
+    if expected_arm and arm != expected_arm:
+        raise SessionError(f"--arm {expected_arm}: the robot announces arm {arm!r} (a controller and simulator "
+                           f"of another arm are running on this bus)")
     needed = [signal_kind] + (["tracker"] if ground_truth else [])
     with info_arrived:
         if not info_arrived.wait_for(lambda: all(s in infos for s in needed), timeout=opts.timeout):
@@ -232,7 +253,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
             raise SessionError(f"no {stream} sample from acquisition within {opts.timeout:g} s")
     session_id = uuid.uuid4().hex[:12]
     report: dict[str, Any] = {"session_id": session_id, "subject": opts.subject, "experiment": experiment,
-                              "inputs": signal_kind}
+                              "inputs": signal_kind, "arm": arm}
 
     def event(kind: int, **fields: Any) -> None:
         msg = messages.SessionEvent(kind=kind, subject=opts.subject, experiment=experiment, **fields)
@@ -266,7 +287,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
 
     t_start = time.monotonic()
     event(messages.EventKind.SESSION_START, detail_json=json.dumps({"calibration_s": opts.calibration_seconds,
-                                                                     "test_s": opts.test_seconds}))
+                                                                     "test_s": opts.test_seconds, "arm": arm}))
     try:
         if opts.model:
             try:

@@ -29,7 +29,7 @@ MAX_MAIN_LINES = 200
 #: Services whose ``__main__.py`` is being trimmed to MAX_MAIN_LINES (issue 17: their library code
 #: moves out), with the most lines each may have until then.  Shrinking only: drop an entry once its
 #: file fits.
-LONG_MAINS: dict[str, int] = {"liveview": 211}
+LONG_MAINS: dict[str, int] = {}
 
 
 def _imports(path: Path) -> list[str]:

@@ -1,6 +1,7 @@
 """The controller service's body in this process, on a real Zenoh session over loopback (issue 17, item 3).
 
-Joint states go in on ``robot/joint_state`` (as the simulator publishes them), decoded positions on
+Joint states go in on ``robot/joint_state`` (as the simulator publishes them, after announcing the
+PA-10 on ``robot/info``), decoded positions on
 ``decoder/position``; each joint command that comes out on ``robot/command`` is the library's
 ``ArmController.step`` (eq. 25, :mod:`shared.robot.controller`) of the same target (the workspace
 map of the position), joint state and time.
@@ -24,6 +25,7 @@ import pytest
 
 import services.controller.__main__ as controller_service
 from shared import keys, messages
+from shared.live.robot import robot_info
 from shared.robot.arms import get_arm
 from shared.robot.controller import ArmController, ControllerConfig
 from shared.robot.workspace import NOMINAL_HAND_POSITION, WorkspaceMap
@@ -103,6 +105,13 @@ class _Arm:
         self.state = bus.publisher(keys.robot_joint_state(site), messages.JointState)
         self.positions = bus.publisher(keys.decoder_position(site), messages.DecodedPosition)
         self.events = bus.publisher(keys.session_events(site), messages.SessionEvent)
+        self._info = bus.publisher(keys.robot_info(site), messages.RobotInfo)
+
+    def put_state(self, js) -> None:
+        """The robot's joint state, announced first as the PA-10 (the simulator announces its arm on
+        robot/info; the controller commands nothing before it knows the robot is its arm)."""
+        self._info.put(robot_info(get_arm()))
+        self.state.put(js)
 
     def command_for(self, index: int):
         got = self.commands.wait_for(lambda cs: any(c.header.sample_index == index for c in cs),
@@ -118,7 +127,7 @@ def test_each_position_is_commanded_as_the_library_controller_steps_and_the_watc
     with Bus() as bus:
         arm = _Arm(bus)
         with running("controller", controller_service.run, bus, SETTINGS) as svc:
-            arm.state.put(js)  # before the positions, on the same link: in the ring when they come
+            arm.put_state(js)  # before the positions, on the same link: in the ring when they come
             for i, (xyz, t) in enumerate(zip(path, times)):
                 manual_clock.set(t)
                 arm.positions.put(_position(FIRST + i, xyz))
@@ -189,7 +198,7 @@ def test_the_watchdog_stops_the_arm_50_ms_after_the_last_position_on_the_real_cl
     with Bus() as bus:
         arm = _Arm(bus)
         with running("controller", controller_service.run, bus, SETTINGS):
-            arm.state.put(js)
+            arm.put_state(js)
             sent = time.monotonic()
             arm.positions.put(_position(FIRST, NOMINAL_HAND_POSITION))
             first = arm.command_for(FIRST)
@@ -215,7 +224,7 @@ def test_an_emergency_stop_latches_until_released():
     with Bus() as bus:
         arm = _Arm(bus)
         with running("controller", controller_service.run, bus, SETTINGS) as svc:
-            arm.state.put(js)
+            arm.put_state(js)
             arm.positions.put(_position(FIRST, NOMINAL_HAND_POSITION))
             assert not arm.command_for(FIRST).stop
             arm.events.put(estop(True))
@@ -236,7 +245,7 @@ def test_stale_and_non_finite_positions_are_counted_and_never_commanded():
     with Bus() as bus:
         arm = _Arm(bus)
         with running("controller", controller_service.run, bus, SETTINGS) as svc:
-            arm.state.put(js)
+            arm.put_state(js)
             arm.positions.put(_position(FIRST, NOMINAL_HAND_POSITION, acq_time_ns=time.time_ns() - 60_000_000_000))
             arm.positions.put(_position(FIRST + 1, (float("nan"), 0.0, 0.0)))
             arm.positions.put(_position(FIRST + 2, NOMINAL_HAND_POSITION))
