@@ -25,7 +25,9 @@ For each arm of :mod:`shared.robot.arms` (the PA-10 first, as the reference):
    MCAP file how closely the arm followed the decoded trajectory: the RMS distance (mm) between
    its end effector and the newest target (the decoded position after the workspace map) at each
    simulator step of the test phase after its first 3 s (the arm waits at home until the first
-   decoded position, which comes just before the test phase: its way from there is not following).
+   decoded position, which comes just before the test phase: its way from there is not following),
+   all on the controller's and simulator's send times; and the fraction of the phase's commands
+   that tracked a target (the rest are the watchdog holding the arm while no fresh position came).
 5. One frame per arm (``--frames-dir``, default ``docs/arms``: ``<name>.png``): the arm rendered by
    MuJoCo at its last recorded joint state of that session, with the decoded targets of the last
    5 s (orange) and the end effector's path (green) drawn in.
@@ -116,8 +118,6 @@ FOLLOW_SETTLE_S = 3.0
 
 def bench_session(name: str, calibration_s: float, test_s: float, workdir: Path, frames_dir: Path | None) -> dict:
     """``neurogaze up --arm name`` and what its report and MCAP file say (see the module notes)."""
-    from storage.mcap_reader import iter_messages
-
     lake = workdir / name / "lake"
     cmd = [NEUROGAZE, "up", "--arm", name, "--calibration-seconds", f"{calibration_s:g}", "--test-seconds",
            f"{test_s:g}", "--force", "--json", "--timeout", "120", "--lake", str(lake),
@@ -129,7 +129,6 @@ def bench_session(name: str, calibration_s: float, test_s: float, workdir: Path,
     out = json.loads(r.stdout.strip().splitlines()[-1])
     if out["arm"] != name:
         raise RuntimeError(f"neurogaze up --arm {name} ran arm {out['arm']!r}")
-    test = out["session"]["test"]
     rec = out.get("recording") or {}
     if rec.get("indexed"):
         path = lake / rec["path"]
@@ -139,16 +138,40 @@ def bench_session(name: str, calibration_s: float, test_s: float, workdir: Path,
             raise RuntimeError(f"neurogaze up --arm {name}: no recording of the session under {lake} "
                                f"({rec.get('note', 'not indexed')}); logs in {workdir / name / 'logs'}")
         path = found[0]
+    figures = file_figures(name, path, out["session"]["test"], frames_dir)
+    figures.update({
+        "commands_received": out["streams"]["robot/command"]["received"],
+        "latency_p50_ms": out["latency_ms"]["p50"], "session_s": round(time.monotonic() - started, 1),
+        "indexed": bool(rec.get("indexed")),
+    })
+    return figures
+
+
+def _tracking_fraction(path: Path, t_first: int, t_last: int) -> float:
+    from storage.mcap_reader import iter_messages
+
+    stops = [m.message.stop for m in iter_messages(path, ["/robot/command"]) if t_first <= m.publish_time_ns <= t_last]
+    return float(1.0 - np.mean(stops)) if stops else 0.0
+
+
+def file_figures(name: str, path: Path, test: dict, frames_dir: Path | None) -> dict:
+    """The session's CC and RMSE (``test``: its report's test phase), how closely the arm followed,
+    and its frame, from its MCAP file ``path``."""
+    from storage.mcap_reader import iter_messages
+
     first, end = test["first_index"], test["end_index"]
-    targets = [(m.message.header.acq_time_ns, (m.message.x_m, m.message.y_m, m.message.z_m))
+    # On one clock: each message's send time (the controller's and the simulator's, one host).  A
+    # target's acquisition time is its EEG sample's, which under load can be seconds before the
+    # controller got it (such positions are dropped as stale and never commanded).
+    targets = [(m.publish_time_ns, (m.message.x_m, m.message.y_m, m.message.z_m))
                for m in iter_messages(path, ["/robot/target"]) if first <= m.message.header.sample_index < end]
     if not targets:
         raise RuntimeError(f"{path}: no robot targets in the test phase")
     t_first, t_last = targets[0][0], targets[-1][0]
-    ee = [(m.message.header.acq_time_ns, (m.message.x_m, m.message.y_m, m.message.z_m))
-          for m in iter_messages(path, ["/robot/ee_state"]) if t_first <= m.message.header.acq_time_ns <= t_last]
-    joints = [(m.message.header.acq_time_ns, list(m.message.position_rad))
-              for m in iter_messages(path, ["/robot/joint_state"]) if t_first <= m.message.header.acq_time_ns <= t_last]
+    ee = [(m.publish_time_ns, (m.message.x_m, m.message.y_m, m.message.z_m))
+          for m in iter_messages(path, ["/robot/ee_state"]) if t_first <= m.publish_time_ns <= t_last]
+    joints = [(m.publish_time_ns, list(m.message.position_rad))
+              for m in iter_messages(path, ["/robot/joint_state"]) if t_first <= m.publish_time_ns <= t_last]
     tt = np.array([t for t, _ in targets])
     T = np.array([p for _, p in targets])
     te = np.array([t for t, _ in ee])
@@ -161,9 +184,9 @@ def bench_session(name: str, calibration_s: float, test_s: float, workdir: Path,
     figures = {
         "cc": test["cc"], "rmse_cm": test["rmse_cm"],
         "robot_follow_rmse_mm": follow_mm, "targets": int(tt.size), "ee_states": int(te.size),
-        "commands_received": out["streams"]["robot/command"]["received"],
-        "latency_p50_ms": out["latency_ms"]["p50"], "session_s": round(time.monotonic() - started, 1),
-        "indexed": bool(rec.get("indexed")),
+        # Commands of the test phase that tracked a target (the rest: the watchdog holding the arm
+        # because no fresh position came; under load, positions arrive late and are dropped as stale).
+        "tracking_command_fraction": _tracking_fraction(path, t_first, t_last),
     }
     if frames_dir is not None:
         sim = get_arm(name).simulator()
