@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 #: Above-layer references a test folder may not make: (folder, forbidden top-level packages).
 RULES = {"shared": ("storage", "services"), "storage": ("services",)}
-KNOWN: set[str] = {"tests/shared/test_arms.py"}
+KNOWN: set[str] = set()
 
 
 def _references(path: Path) -> set[str]:

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 import xml.etree.ElementTree as ET
 from importlib import metadata
 
@@ -14,7 +11,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from services.cli.robot import ARM_CHOICES
 from shared.robot import description, names
 from shared.robot.arms import ARM_NAMES, ARMS, DEFAULT_ARM, Arm, ArmsExtraMissing, get_arm
 from shared.robot.model import END_EFFECTOR
@@ -35,7 +31,6 @@ def _random_configurations(arm: Arm, n: int, seed: int) -> np.ndarray:
 
 def test_the_registry_holds_exactly_the_six_names_scripts_depend_on():
     assert ARM_NAMES == ("pa10", "panda", "xarm7", "ur5", "jaco", "so101")
-    assert ARM_CHOICES == ARM_NAMES  # the command line's copy (kept so --help loads no MuJoCo)
     assert names.ARM_NAMES == ARM_NAMES and names.DEFAULT_ARM == DEFAULT_ARM  # the services' --arm copy
     with pytest.raises(ValueError, match="pa10, panda, xarm7, ur5, jaco, so101"):
         get_arm("kuka")
@@ -216,60 +211,6 @@ def test_the_prepared_urdf_is_what_both_parsers_read():
         description.prepare_urdf(arm.description_path, ["no_such_joint"])
 
 
-def _neurogaze(*args: str) -> subprocess.CompletedProcess[str]:
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=300, env=env)
-
-
-def test_robot_arms_lists_every_arm():
-    proc = _neurogaze("robot", "arms", "--json")
-    assert proc.returncode == 0, proc.stderr
-    rows = json.loads(proc.stdout)["arms"]
-    assert [r["name"] for r in rows] == list(ARM_NAMES)
-    for row in rows:
-        assert row["available"] and row["reach_m"] > 0.3 and row["source"]
-        assert len(row["task_joints"]) >= 3
-    plain = _neurogaze("robot", "arms")
-    assert plain.returncode == 0 and all(name in plain.stdout for name in ARM_NAMES)
-    assert "S1, S2, S3, E1" in plain.stdout
-
-
-@pytest.mark.parametrize("name", ["panda", "so101"])
-def test_robot_track_on_another_arm_reports_it_and_the_two_libraries_agree(name):
-    proc = _neurogaze("robot", "track", "--arm", name, "--path", "figure8", "--seconds", "2", "--json")
-    assert proc.returncode == 0, proc.stderr
-    result = json.loads(proc.stdout)
-    assert result["arm"] == name
-    assert 0.0 <= result["fk_mujoco_pinocchio_m"] < 1e-9
-    assert 0.0 < result["rmse_mm"] < 1.0
-
-
-def test_robot_track_renders_and_animates_the_chosen_arm(tmp_path):
-    # The same path on two arms: the frames differ (the SO-101 is a third of the PA-10's size), and
-    # the SO-101's frame is what its own simulator draws of its final posture.
-    from PIL import Image
-
-    frames = {}
-    for name in ("pa10", "so101"):
-        png, gif = tmp_path / f"{name}.png", tmp_path / f"{name}.gif"
-        proc = _neurogaze("robot", "track", "--arm", name, "--path", "reach", "--seconds", "0.5", "--render", str(png),
-                          "--video", str(gif), "--json")
-        assert proc.returncode == 0, proc.stderr
-        result = json.loads(proc.stdout)
-        assert result["arm"] == name and result["render"] == str(png) and result["video"] == str(gif)
-        frames[name] = np.asarray(Image.open(png).convert("RGB"), dtype=int)
-        with Image.open(gif) as animation:
-            assert animation.n_frames >= 10
-    assert frames["pa10"].shape == frames["so101"].shape
-    differ = np.abs(frames["pa10"] - frames["so101"]).sum(axis=2) > 30
-    assert differ.mean() > 0.02, differ.mean()
-
-
-def test_robot_track_unknown_arm_is_refused():
-    proc = _neurogaze("robot", "track", "--arm", "kuka", "--path", "reach", "--seconds", "1")
-    assert proc.returncode == 2 and "invalid choice" in proc.stderr and "Traceback" not in proc.stderr
-
-
 def test_every_arm_renders_and_is_in_the_picture(arm):
     sim = arm.simulator()
     try:
@@ -285,25 +226,6 @@ def test_every_arm_renders_and_is_in_the_picture(arm):
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 200 and frame.std() > 20
     changed = np.abs(frame.astype(int) - moved.astype(int)).sum(axis=2) > 30
     assert changed.mean() > 0.005  # the arm's geometry was drawn (and moved)
-
-
-def test_the_command_line_names_the_extra_when_an_arm_is_missing(monkeypatch, capsys):
-    import shared.robot.arms as arms_module
-    from services.cli import main
-
-    def missing(name=None):
-        if name not in (None, "pa10"):
-            raise ArmsExtraMissing("arm descriptions: install the optional extra with: pip install 'neurogaze[arms]'")
-        return Arm(ARMS["pa10"])
-
-    monkeypatch.setattr(arms_module, "get_arm", missing)
-    assert main(["robot", "track", "--arm", "ur5", "--path", "reach", "--seconds", "1"]) == 2
-    err = capsys.readouterr().err
-    assert "--arm ur5" in err and "neurogaze[arms]" in err and "Traceback" not in err
-    assert main(["robot", "arms", "--json"]) == 0
-    rows = json.loads(capsys.readouterr().out)["arms"]
-    assert rows[0]["available"] and not any(r["available"] for r in rows[1:])
-    assert all("neurogaze[arms]" in r["reason"] for r in rows[1:])
 
 
 def test_derived_values_are_cached_under_a_key_of_what_they_depend_on(tmp_path, monkeypatch):
