@@ -52,6 +52,10 @@ def _seed(kind: type) -> bytes:
         msg = m.ModelAnnouncement(model_version="v1", uri="lake://x", sha256="00" * 32, subject="B",
                                   trained_on_session="s0", n_inputs=4, n_outputs=3, order=3, model=b'{"format": 1}',
                                   media_type="application/json")
+    elif kind is m.RobotInfo:
+        msg = m.RobotInfo(arm="panda", title="Franka Emika Panda", n_task=7, description="example-robot-data",
+                          end_effector="panda_hand")
+        msg.joint_names.extend([f"panda_joint{i}" for i in range(1, 8)])
     else:
         msg = kind()
         for f in kind.DESCRIPTOR.fields:
