@@ -220,14 +220,14 @@ def test_a_session_asking_for_an_arm_refuses_a_robot_of_another(tmp_path):
         with Service("tester", config) as svc:
             svc.ready()
             wait_for_services(svc.session, svc.site, ["simulator"], timeout=60)
-        from services.cli import UserError
-        from services.cli.live import run_session
         import argparse
+
+        from services.session.conductor import SessionError, run_session
 
         opts = argparse.Namespace(arm="ur5", experiment="I", model=None, drift_check_every=0.0, drift_check_dwell=1.0,
                                   inputs="eeg", timeout=20.0, subject="B")
         with Service("session", config) as svc:
-            with pytest.raises(UserError) as err:
+            with pytest.raises(SessionError) as err:
                 run_session(svc, opts, wait_for=("simulator",))
     finally:
         codes = bus.stop()
