@@ -256,3 +256,17 @@ def running(
         if state.error is not None:
             raise state.error
     assert state.code in (0, None), f"the {name} body returned {state.code}"
+
+
+def two_models() -> tuple[Any, Any]:
+    """Two models (orders 2 and 3) fitted on the same two 12 s recordings of the test subject
+    (seeds 1 and 2, :func:`tests.recordings.make_recording`), for a hot-swap between them."""
+    from shared.dsp import interpolate_positions
+    from shared.pipeline import PipelineConfig, fit_model
+    from tests.recordings import make_recording
+
+    recs = []
+    for seed in (1, 2):
+        X, labels, tt, tracked = make_recording(seed, seconds=12.0, rate=500)
+        recs.append((X, interpolate_positions(tt, tracked, X.shape[0])))
+    return fit_model(recs, labels, PipelineConfig(order=2)), fit_model(recs, labels, PipelineConfig(order=3))

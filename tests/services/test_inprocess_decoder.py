@@ -14,8 +14,8 @@ from services.decoder.__main__ import run as decoder_body
 from shared import keys, messages
 from shared.anchors import AnchorNoise
 from shared.live.models import announcement
-from shared.pipeline import FeatureExtractor, PipelineConfig, PositionDecoder, fit_model
-from tests.services.inprocess import Bus, counters, health_after, running
+from shared.pipeline import FeatureExtractor, PositionDecoder
+from tests.services.inprocess import Bus, counters, health_after, running, two_models
 
 FIRST = 7_000_000  # sample index of the recording's first sample (the 500 Hz clock's, in a live session)
 ACQ_NS = 1_700_000_000_000_000_000
@@ -25,15 +25,9 @@ BLOCKS = (1, 7, 50, 3, 120, 19)  # irregular message sizes, as acquisition's blo
 
 @pytest.fixture(scope="module")
 def fitted():
-    from shared.dsp import interpolate_positions
     from tests.recordings import make_recording
 
-    recs = []
-    for seed in (1, 2):
-        X, labels, tt, tracked = make_recording(seed, seconds=12.0, rate=500)
-        recs.append((X, interpolate_positions(tt, tracked, X.shape[0])))
-    model = fit_model(recs, labels, PipelineConfig(order=2))
-    other = fit_model(recs, labels, PipelineConfig(order=3))
+    model, other = two_models()
     X, _, _, _ = make_recording(3, seconds=4.0, rate=500)
     return model, other, X
 

@@ -14,8 +14,8 @@ import pytest
 from services.preprocessing.__main__ import run as preprocessing_body
 from shared import keys, messages
 from shared.live.models import announcement
-from shared.pipeline import FeatureExtractor, PipelineConfig, filter_positions, fit_model
-from tests.services.inprocess import Bus, counters, health_after, running
+from shared.pipeline import FeatureExtractor, filter_positions
+from tests.services.inprocess import Bus, counters, health_after, running, two_models
 
 FIRST = 9_000_000
 ACQ_NS = 1_700_000_000_000_000_000
@@ -28,12 +28,7 @@ def fitted():
     from shared.dsp import interpolate_positions
     from tests.recordings import make_recording
 
-    recs = []
-    for seed in (1, 2):
-        X, labels, tt, tracked = make_recording(seed, seconds=12.0, rate=500)
-        recs.append((X, interpolate_positions(tt, tracked, X.shape[0])))
-    model = fit_model(recs, labels, PipelineConfig(order=2))
-    other = fit_model(recs, labels, PipelineConfig(order=3))
+    model, other = two_models()
     X, labels, tt, tracked = make_recording(3, seconds=3.0, rate=500)
     Z = interpolate_positions(tt, tracked, X.shape[0])
     assert labels == model.channels == other.channels
