@@ -40,9 +40,12 @@ tracking.  :meth:`ArmController.emergency_stop` latches a stop at the full accel
 
 The hot path works on plain Python floats: on 3 x 4 matrices numpy's per-call overhead (about 1 us a
 call) would cost more than the arithmetic.  Loops over the joints would cost as much again, so the
-eq. (25) part of each step is a function written out term by term for the arm's ``d`` and ``n``:
-:func:`_eq25_kernel_source` writes it once per shape (the same statements for ``d = 4, n = 7`` as a
-hand-unrolled PA-10 step) and the controller compiles it at construction.  :func:`eq25_reference` is
+eq. (25) part of each step is a function written out term by term for the arm's ``d`` and ``n``,
+with the controller's settings (``q_r``, gains, damping, limits) as literals:
+:func:`_eq25_kernel_source` writes it (the same statements for ``d = 4, n = 7`` as a hand-unrolled
+PA-10 step) and the controller compiles it at construction.  The same function checks the limits'
+common case, none active, term by term, and calls :meth:`ArmController._limit` only when one may act;
+both give the same numbers, bit for bit.  :func:`eq25_reference` is
 the same law written plainly with numpy, used by the tests as the definition (for every arm) and by
 the benchmark as the baseline.
 """
@@ -50,7 +53,6 @@ the benchmark as the baseline.
 from __future__ import annotations
 
 import enum
-import functools
 import math
 import types
 from operator import gt, lt, sub, truediv
@@ -293,31 +295,70 @@ def _dot(x: Sequence[str], y: Sequence[str]) -> str:
     return " + ".join(f"{a} * {b}" for a, b in zip(x, y))
 
 
-def _eq25_kernel_source(d: int, n: int) -> str:
+def _lit(x: float) -> str:
+    """``x`` as a Python literal that reads back bit for bit (infinite limits by name)."""
+    x = float(x)
+    if math.isinf(x):
+        return "_INF" if x > 0 else "-_INF"
+    if not math.isfinite(x):
+        raise ValueError(f"eq. (25) kernel: expected a finite constant or an infinite limit, got {x!r}")
+    return repr(x)
+
+
+@dataclass(frozen=True)
+class _KernelConstants:
+    """What one controller's step holds fixed, written into its kernel as literals."""
+
+    d: int
+    n: int
+    q_ref: tuple[float, ...]
+    w0: float
+    lam2_max: float
+    k1: float | None  # None: a full K1 matrix (the general branch)
+    k2: float | None
+    wrist_gain: float
+    feedforward: bool
+    vmax: tuple[float, ...]
+    amax: tuple[float, ...]
+    guard_lo: tuple[float, ...]
+    guard_hi: tuple[float, ...]
+
+
+def _eq25_kernel_source(c: _KernelConstants, fast_limits: bool = True) -> str:
     """Source of ``_track(self, q, ql, prev, dt)``: eq. (25) written out for ``d`` task joints of ``n``.
 
-    Every product of the 3 x d Jacobian appears as its own term, so a step runs no loop and no numpy
-    call beyond Pinocchio's Jacobian; the limits follow in :meth:`ArmController._limit`.
+    Every product of the 3 x d Jacobian appears as its own term and every constant of the controller
+    (``q_r``, gains, damping schedule, limits) as a literal, so a step runs no loop, no attribute
+    lookup of a setting and no numpy call beyond Pinocchio's Jacobian.  The limits' common case, no
+    limit active (every command within its velocity limit, every change within ``a_max dt``, every
+    joint outside its braking band), is checked term by term and returns the commands as they are:
+    exactly what :meth:`ArmController._limit` returns then.  Otherwise ``_limit`` applies them.
+    ``fast_limits=False`` leaves that check out (every step through ``_limit``: the tests' reference).
     """
+    d, n = c.d, c.n
     if not 3 <= d <= n:
         raise ValueError(f"eq. (25) kernel: expected 3 <= d <= n, got d={d}, n={n}")
+    for name in ("q_ref", "vmax", "amax", "guard_lo", "guard_hi"):
+        if len(getattr(c, name)) != n:
+            raise ValueError(f"eq. (25) kernel: expected {n} values of {name}, got {len(getattr(c, name))}")
+    scalar = c.k1 is not None and c.k2 is not None
     rows = [[f"a{r}_{i}" for i in range(d)] for r in range(3)]
-    q, qr, res = _names("q", n), _names("qr", n), _names("r", d)
-    take = "" if d == n else f"[:{d}]"
-    held = [f"kw * ({qr[j]} - {q[j]})" for j in range(d, n)]
-    task_fast = [f"{rows[0][i]} * yx + {rows[1][i]} * yy + {rows[2][i]} * yz + k2 * {res[i]}" for i in range(d)]
+    q, res, out, old = _names("q", n), _names("r", d), _names("c", n), _names("p", n)
+    spare = ["_"] * (n - d)
+    held = [f"{_lit(c.wrist_gain)} * ({_lit(c.q_ref[j])} - {q[j]})" for j in range(d, n)]
+    ff = c.feedforward
     lines = [
         "def _track(self, q, ql, prev, dt):",
-        "    jac = pin.computeFrameJacobian(self._pin_model, self._pin_data, q, self._frame_id, self._lwa)",
+        "    jac = _jacobian(_model, _data, q, _frame, _lwa)",
         "    # computeFrameJacobian(q) has just refreshed the frame placement: Z(q) comes for free.",
-        "    zx, zy, zz = self._z_view.tolist()",
+        "    zx, zy, zz = _z.tolist()",
         "    j0, j1, j2 = jac[:3].tolist()",
         "    tx, ty, tz = self.target",
         "    ex, ey, ez = tx - zx, ty - zy, tz - zz",
         "    self.error = (ex, ey, ez)",
-        f"    {_tuple(rows[0])} = j0{take}",
-        f"    {_tuple(rows[1])} = j1{take}",
-        f"    {_tuple(rows[2])} = j2{take}",
+        f"    {_tuple(rows[0] + spare)} = j0",
+        f"    {_tuple(rows[1] + spare)} = j1",
+        f"    {_tuple(rows[2] + spare)} = j2",
         "    # A = J J^T (symmetric 3 x 3)",
         f"    s00 = {_dot(rows[0], rows[0])}",
         f"    s01 = {_dot(rows[0], rows[1])}",
@@ -333,9 +374,9 @@ def _eq25_kernel_source(d: int, n: int) -> str:
         "    w = math.sqrt(det) if det > 0.0 else 0.0",
         "    self.manipulability = w",
         "    lam2 = 0.0",
-        "    if w < self._w0:",
-        "        ratio = 1.0 - w / self._w0",
-        "        lam2 = self._lam2_max * ratio * ratio",
+        f"    if w < {_lit(c.w0)}:",
+        f"        ratio = 1.0 - w / {_lit(c.w0)}",
+        f"        lam2 = {_lit(c.lam2_max)} * ratio * ratio",
         "        s00 += lam2",
         "        s11 += lam2",
         "        s22 += lam2",
@@ -350,45 +391,70 @@ def _eq25_kernel_source(d: int, n: int) -> str:
         "    b11 = (s00 * s22 - s02 * s02) * inv_det",
         "    b12 = (s01 * s02 - s00 * s12) * inv_det",
         "    b22 = (s00 * s11 - s01 * s01) * inv_det",
-        f"    {_tuple(qr)} = self._q_ref",
         f"    {_tuple(q)} = ql",
-        f"    {_tuple(res)} = {', '.join(f'{qr[i]} - {q[i]}' for i in range(d))}",
+        f"    {_tuple(res)} = {', '.join(f'{_lit(c.q_ref[i])} - {q[i]}' for i in range(d))}",
         "    # s = J r, the task-space image of the posture error (for the null-space projector).",
         f"    sx = {_dot(rows[0], res)}",
         f"    sy = {_dot(rows[1], res)}",
         f"    sz = {_dot(rows[2], res)}",
-        "    vx, vy, vz = self.target_velocity if self._feedforward else (0.0, 0.0, 0.0)",
-        "    k1 = self._k1_scalar",
-        "    k2 = self._k2_scalar",
+        "    vx, vy, vz = self.target_velocity" if ff else "    vx = vy = vz = 0.0",
     ]
-    if held:
-        lines.append("    kw = self._wrist_gain")
-    lines += [
-        "    if k1 is not None and k2 is not None:",
-        "        # Scalar gains: K1 J+ e + J+ v + k2 (r - J+ J r) = J^T B (k1 e + v - k2 J r) + k2 r.",
-        "        ux, uy, uz = k1 * ex + vx - k2 * sx, k1 * ey + vy - k2 * sy, k1 * ez + vz - k2 * sz",
-        "        yx = b00 * ux + b01 * uy + b02 * uz",
-        "        yy = b01 * ux + b11 * uy + b12 * uz",
-        "        yz = b02 * ux + b12 * uy + b22 * uz",
-        f"        cmd = [{', '.join(task_fast + held)}]",
-        "    else:",
-        "        # General positive-definite K1, K2: the three J+ products separately.",
-        f"        cmd = self._task_general(({_tuple(rows[0])}), ({_tuple(rows[1])}), ({_tuple(rows[2])}),",
-        "                                 (b00, b01, b02, b11, b12, b22), (ex, ey, ez), (vx, vy, vz), (sx, sy, sz),",
-        f"                                 ({_tuple(res)}))",
-    ]
-    if held:
-        lines.append(f"        cmd += [{', '.join(held)}]")
-    lines.append("    return self._limit(cmd, ql, prev, dt)")
+    if scalar:
+        k1, k2 = _lit(c.k1), _lit(c.k2)  # type: ignore[arg-type]
+        lines += [
+            "    # Scalar gains: K1 J+ e + J+ v + k2 (r - J+ J r) = J^T B (k1 e + v - k2 J r) + k2 r.",
+            f"    ux = {k1} * ex + vx - {k2} * sx",
+            f"    uy = {k1} * ey + vy - {k2} * sy",
+            f"    uz = {k1} * ez + vz - {k2} * sz",
+            "    yx = b00 * ux + b01 * uy + b02 * uz",
+            "    yy = b01 * ux + b11 * uy + b12 * uz",
+            "    yz = b02 * ux + b12 * uy + b22 * uz",
+        ]
+        lines += [f"    {out[i]} = {rows[0][i]} * yx + {rows[1][i]} * yy + {rows[2][i]} * yz + {k2} * {res[i]}"
+                  for i in range(d)]
+    else:
+        lines += [
+            "    # General positive-definite K1, K2: the three J+ products separately.",
+            f"    {_tuple(out[:d])} = self._task_general(({_tuple(rows[0])}), ({_tuple(rows[1])}), ({_tuple(rows[2])}),",
+            "        (b00, b01, b02, b11, b12, b22), (ex, ey, ez), (vx, vy, vz), (sx, sy, sz),",
+            f"        ({_tuple(res)}))",
+        ]
+    lines += [f"    {out[j]} = {held[j - d]}" for j in range(d, n)]
+    # No limit active: the checks of _limit's four stages, each the condition under which it leaves
+    # the commands as they are (comparisons are False for NaN, which then takes the full path).
+    steps = {a: f"da{k}" for k, a in enumerate(dict.fromkeys(c.amax))}
+    checks = [f"-{_lit(c.vmax[i])} <= {out[i]} <= {_lit(c.vmax[i])}" for i in range(n)]
+    checks += [f"-{steps[c.amax[i]]} <= {out[i]} - {old[i]} <= {steps[c.amax[i]]}" for i in range(n)]
+    checks += [f"{_lit(c.guard_lo[i])} <= {q[i]} <= {_lit(c.guard_hi[i])}" for i in range(n)]
+    # An arm whose braking bands cover its whole range (the SO-101: 10 rad/s joints) always brakes.
+    if fast_limits and all(lo <= hi for lo, hi in zip(c.guard_lo, c.guard_hi)):
+        lines += [
+        "    if dt > 0.0:",
+        f"        {_tuple(old)} = prev",
+        *[f"        {name} = {_lit(a)} * dt" for a, name in steps.items()],
+        "        if (" + "\n                and ".join(checks) + "):",
+        f"            return [{', '.join(out)}]",
+        ]
+    lines.append(f"    return self._limit([{', '.join(out)}], ql, prev, dt)")
     return "\n".join(lines) + "\n"
 
 
-@functools.lru_cache(maxsize=None)
-def _eq25_kernel(d: int, n: int) -> Callable[..., list[float]]:
-    """The compiled :func:`_eq25_kernel_source` for ``d`` of ``n`` joints (one per shape per process)."""
-    namespace: dict[str, object] = {"pin": pin, "math": math}
-    exec(compile(_eq25_kernel_source(d, n), f"<eq. (25) step, d={d}, n={n}>", "exec"), namespace)
+def _eq25_kernel(c: _KernelConstants, kinematics: Kinematics, fast_limits: bool = True) -> Callable[..., list[float]]:
+    """The compiled :func:`_eq25_kernel_source` of one controller, bound to its Pinocchio model."""
+    namespace: dict[str, object] = {
+        "math": math,
+        "_INF": math.inf,
+        "_jacobian": pin.computeFrameJacobian,
+        "_model": kinematics.model,
+        "_data": kinematics.data,
+        "_frame": kinematics.frame_id,
+        "_lwa": pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
+        # A view into data.oMf[frame].translation: refreshed in place by every computeFrameJacobian.
+        "_z": kinematics.data.oMf[kinematics.frame_id].translation,
+    }
+    exec(compile(_eq25_kernel_source(c, fast_limits), f"<eq. (25) step, d={c.d}, n={c.n}>", "exec"), namespace)
     return namespace["_track"]  # type: ignore[return-value]
+
 
 class ArmController:
     """Eq. (25) on an arm's first ``d`` joints (the PA-10's four by default), one period per :meth:`step`.
@@ -472,7 +538,11 @@ class ArmController:
         self._lam2_max = cfg.max_damping * cfg.max_damping
         self._max_dt = 4.0 * cfg.period
         # The eq. (25) part of a step, written out for this arm's d and n (see the module notes).
-        self._track = types.MethodType(_eq25_kernel(d, n), self)
+        self._kernel_constants = _KernelConstants(
+            d=d, n=n, q_ref=self._q_ref, w0=self._w0, lam2_max=self._lam2_max, k1=self._k1_scalar,
+            k2=self._k2_scalar, wrist_gain=self._wrist_gain, feedforward=self._feedforward, vmax=self._vmax,
+            amax=self._amax, guard_lo=self._guard_lo, guard_hi=self._guard_hi)
+        self._track = types.MethodType(_eq25_kernel(self._kernel_constants, self.kinematics), self)
         self.reset()
 
     # ------------------------------------------------------------------ state

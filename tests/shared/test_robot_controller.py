@@ -407,3 +407,53 @@ def test_the_default_arm_is_the_pa10():
     np.testing.assert_array_equal(ctrl.config.k2, 5.0 * np.eye(4))
     assert ctrl.config.manipulability_threshold == 0.03 and ctrl.config.max_damping == 0.04
     assert Simulator().model.nq == 7
+
+
+@pytest.mark.parametrize("feedforward", [True, False])
+def test_the_no_limit_shortcut_gives_the_full_limits_numbers_bit_for_bit(arm, kin, feedforward):
+    """The kernel's check of the limits' common case returns exactly what ``_limit`` returns.
+
+    States drawn (fixed seed) across the whole joint range, near the limits too, with previous
+    commands near and beyond the acceleration limit, targets near and far: the shortcut and the full
+    path both occur, and every command agrees to the bit with a kernel that always calls ``_limit``.
+    """
+    import types
+
+    from shared.robot.controller import _eq25_kernel
+
+    ctrl = ArmController(ControllerConfig(feedforward=feedforward), kinematics=kin, arm=arm)
+    reference = types.MethodType(_eq25_kernel(ctrl._kernel_constants, kin, fast_limits=False), ctrl)
+    rng = np.random.default_rng(18)
+    lim = arm.limits
+    lo, hi = np.maximum(lim.lower, -2 * np.pi), np.minimum(lim.upper, 2 * np.pi)
+    for k in range(400):
+        span = rng.choice([0.02, 0.3, 1.0])
+        q = arm.q_ref + span * rng.uniform(-1, 1, arm.n_joints) * (hi - lo) / 2
+        if k % 4 == 0:
+            j = rng.integers(arm.n_joints)
+            q[j] = rng.choice([lo[j], hi[j]]) + rng.uniform(-0.05, 0.05)
+        q = np.clip(q, lo, hi)
+        ctrl.target = tuple(kin.forward_kinematics(q) + rng.normal(0, rng.choice([1e-4, 1e-2, 0.3]), 3))
+        ctrl.target_velocity = tuple(rng.normal(0, 0.2, 3))
+        prev = (rng.normal(0, rng.choice([1e-3, 0.1, 2.0]), arm.n_joints)).tolist()
+        dt = float(rng.choice([PERIOD, 0.0017, 0.0, 4 * PERIOD]))
+        fast = ctrl._track(q, q.tolist(), prev, dt)
+        full = reference(q, q.tolist(), prev, dt)
+        assert fast == full, f"state {k}: shortcut {fast} != full limits {full}"
+    # Both paths occur: count the calls of _limit on states at rest near q_r (the shortcut) and with
+    # previous commands far beyond the acceleration limit (the full path).
+    calls = []
+    original = ctrl._limit
+    ctrl._limit = lambda cmd, ql, prev, dt: calls.append(1) or original(cmd, ql, prev, dt)
+    rng = np.random.default_rng(18)
+    for k in range(200):
+        q = np.clip(arm.q_ref + rng.uniform(-1e-4, 1e-4, arm.n_joints), lo, hi)
+        ctrl.target = tuple(kin.forward_kinematics(q) + rng.normal(0, 1e-5, 3))
+        ctrl.target_velocity = (0.0, 0.0, 0.0)
+        prev = rng.normal(0, 1e-4 if k % 2 else 5.0, arm.n_joints).tolist()
+        ctrl._track(q, q.tolist(), prev, PERIOD)
+    c = ctrl._kernel_constants
+    if all(lo <= hi for lo, hi in zip(c.guard_lo, c.guard_hi)):
+        assert 0 < len(calls) < 200, f"expected both paths among 200 states, _limit ran {len(calls)} times"
+    else:  # braking bands that cover the whole range (the SO-101's fast joints): always the full path
+        assert len(calls) == 200
