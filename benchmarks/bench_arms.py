@@ -28,6 +28,11 @@ For each arm of :mod:`shared.robot.arms` (the PA-10 first, as the reference):
    decoded position, which comes just before the test phase: its way from there is not following),
    all on the controller's and simulator's send times; and the fraction of the phase's commands
    that tracked a target (the rest are the watchdog holding the arm while no fresh position came).
+   Then why it follows as it does: how fast those targets move, and the same targets replayed
+   offline (held on the 2 ms grid) through a fresh controller and the MuJoCo simulator, with the
+   arm's limits and with ten times its acceleration limits, each with the share of steps whose
+   command the acceleration limit cut.  The replay with the arm's limits reproduces the live figure
+   without any live chain; the one with higher accelerations shows what the limit costs.
 5. One frame per arm (``--frames-dir``, default ``docs/arms``: ``<name>.png``): the arm rendered by
    MuJoCo at its last recorded joint state of that session, with the decoded targets of the last
    5 s (orange) and the end effector's path (green) drawn in.
@@ -154,6 +159,42 @@ def _tracking_fraction(path: Path, t_first: int, t_last: int) -> float:
     return float(1.0 - np.mean(stops)) if stops else 0.0
 
 
+def replay_figures(name: str, tt: np.ndarray, T: np.ndarray) -> dict:
+    """Why the arm follows as it does: the session's targets replayed offline (module notes, 4).
+
+    The targets the controller received in the test phase (``tt`` send times in ns, ``T`` positions),
+    held on the 2 ms control grid, through a fresh controller and the MuJoCo simulator of the arm:
+    with the arm's limits, and with its acceleration limits ten times higher; the first 3 s (the way
+    from home) are left out as in the live figure.  Also how fast the targets move (on the 2 ms grid
+    and over 20 ms) and the share of steps whose command change the acceleration limit cut.
+    """
+    from shared.robot.controller import ControllerConfig
+    from shared.robot.model import JointLimits
+
+    arm = get_arm(name)
+    period = 0.002
+    grid = np.arange(tt[0], tt[-1], period * 1e9)
+    held = T[np.searchsorted(tt, grid, side="right") - 1]
+    settle = int(FOLLOW_SETTLE_S / period)
+    speed = np.linalg.norm(np.diff(held, axis=0), axis=1) / period
+    speed20 = np.linalg.norm(held[10:] - held[:-10], axis=1) / (10 * period)
+    figures: dict[str, object] = {
+        "target_speed_m_s": {"rms": float(np.sqrt(np.mean(speed**2))), "p95": float(np.percentile(speed, 95)),
+                             "rms_over_20ms": float(np.sqrt(np.mean(speed20**2))),
+                             "p95_over_20ms": float(np.percentile(speed20, 95))},
+    }
+    lim = arm.limits
+    fast = JointLimits(lim.lower, lim.upper, lim.velocity, lim.acceleration * 10.0)
+    for key, limits in (("replay", lim), ("replay_acceleration_x10", fast)):
+        run = run_closed_loop("replay", len(held) * period, arm=name, controller=arm.controller(ControllerConfig(limits=limits)),
+                              target_fn=lambda t: held[min(int(round(t / period)), len(held) - 1)])
+        err = run.errors[settle:]
+        change = np.abs(np.diff(run.commands, axis=0))[settle - 1:]
+        figures[key] = {"follow_rmse_mm": float(np.sqrt(np.mean(err**2)) * 1000.0),
+                        "acceleration_limited_share": float(np.mean(np.any(change >= 0.999 * limits.acceleration * period, axis=1)))}
+    return figures
+
+
 def file_figures(name: str, path: Path, test: dict, frames_dir: Path | None) -> dict:
     """The session's CC and RMSE (``test``: its report's test phase), how closely the arm followed,
     and its frame, from its MCAP file ``path``."""
@@ -187,6 +228,7 @@ def file_figures(name: str, path: Path, test: dict, frames_dir: Path | None) -> 
         # Commands of the test phase that tracked a target (the rest: the watchdog holding the arm
         # because no fresh position came; under load, positions arrive late and are dropped as stale).
         "tracking_command_fraction": _tracking_fraction(path, t_first, t_last),
+        **replay_figures(name, tt[tt >= t_first], T[tt >= t_first]),
     }
     if frames_dir is not None:
         sim = get_arm(name).simulator()
@@ -286,14 +328,18 @@ def main() -> int:
     if not args.no_sessions:
         print(f"whole sessions: neurogaze up --arm NAME --calibration-seconds {args.calibration_seconds:g} "
               f"--test-seconds {args.test_seconds:g} --force (subject B, seed 1)")
-        print(f"{'arm':6s} | {'CC x/y/z':>20s} | {'RMSE cm x/y/z':>20s} | {'arm follows decoded, RMS mm':>27s} | frame")
+        print(f"{'arm':6s} | {'CC x/y/z':>20s} | {'RMSE cm x/y/z':>20s} | {'arm follows decoded, RMS mm':>27s} | "
+              f"{'replayed: mm, accel-cut':>23s} | {'a x10: mm, cut':>14s} | {'target m/s rms, p95':>19s} | frame")
         for name, f in figures.items():
             sess = f.get("session")
             if not isinstance(sess, dict):
                 continue
             cc, rm = sess["cc"], sess["rmse_cm"]
             print(f"{name:6s} | {cc['x']:6.3f} {cc['y']:6.3f} {cc['z']:6.3f} | {rm['x']:6.2f} {rm['y']:6.2f} {rm['z']:6.2f} | "
-                  f"{sess['robot_follow_rmse_mm']:27.2f} | {sess.get('frame', '')}")
+                  f"{sess['robot_follow_rmse_mm']:27.2f} | "
+                  f"{sess['replay']['follow_rmse_mm']:14.1f} {sess['replay']['acceleration_limited_share']:8.2f} | "
+                  f"{sess['replay_acceleration_x10']['follow_rmse_mm']:6.1f} {sess['replay_acceleration_x10']['acceleration_limited_share']:7.2f} | "
+                  f"{sess['target_speed_m_s']['rms']:9.2f} {sess['target_speed_m_s']['p95']:9.2f} | {sess.get('frame', '')}")
     print("  all targets met" if ok else "  TARGET MISSED")
     return 0 if ok else 1
 
