@@ -10,7 +10,10 @@ against the raw tracker (what a user experiences), per minute and over the whole
    eq. (2) as the paper writes it (``cumulative``) and with the forgetting factor at several time
    constants (the default's choice);
 2. the same test with a drift check every 30 s (a known point fixated for about 1 s), decoded
-   without and with the anchors;
+   without and with the anchors; and what the checks can see: the decoder's error over each check's
+   anchor samples, its s.d. within a check, the error's slow part (30 s centred mean) at the checks,
+   and the worst minute once that slow part is removed by an oracle that knows the tracker (the
+   ceiling of any bias correction);
 3. a model fitted on two 20 s calibrations: refused by ``fit``, or its RMSE against the 60 s model's;
 4. the paper's 30 s tests (I, I*, II, and I two months later) with both mean removals: CC per axis.
 
@@ -61,6 +64,39 @@ def session_figures(decoded: np.ndarray, truth: np.ndarray) -> dict:
     whole = rmse(truth, decoded) * 100
     return {"first2": first2, "whole": whole, "per_min": per_min, "whole_ratio": whole / first2,
             "worst_ratio": per_min.max(axis=0) / first2, "cc": pearson_cc(truth, decoded)}
+
+
+def centred_mean(err: np.ndarray, seconds: float, rate_hz: float = 500.0) -> np.ndarray:
+    """The slow part of an error: its mean over ``seconds`` centred on each sample (shorter at the ends)."""
+    half = int(round(seconds * rate_hz / 2))
+    csum = np.vstack([np.zeros((1, err.shape[1])), np.cumsum(err, axis=0)])
+    k = np.arange(err.shape[0])
+    lo, hi = np.maximum(k - half, 0), np.minimum(k + half + 1, err.shape[0])
+    return (csum[hi] - csum[lo]) / (hi - lo)[:, None]
+
+
+def anchor_diagnosis(decoded: np.ndarray, truth: np.ndarray, anchors: np.ndarray, first2: np.ndarray) -> dict:
+    """What the anchors can see of the decoder's error (the README's "Left open").
+
+    Per drift check: the mean decoded-minus-tracker error over its anchor samples, and its s.d.
+    within the check; the error's slow part (its 30 s centred mean) at the same samples; and, as
+    the ceiling of any bias correction, the worst minute once that slow part is removed (an oracle:
+    it uses the tracker), against the first two minutes of the run without anchors.
+    """
+    err = decoded - truth
+    slow = centred_mean(err, 30.0)
+    has = np.isfinite(anchors[:, 0])
+    starts = np.flatnonzero(has & ~np.concatenate([[False], has[:-1]]))
+    stops = np.flatnonzero(has & ~np.concatenate([has[1:], [False]])) + 1
+    means = np.array([err[a:b].mean(axis=0) for a, b in zip(starts, stops)])
+    spread = np.array([err[a:b].std(axis=0) for a, b in zip(starts, stops)])
+    slow_at = np.array([slow[a:b].mean(axis=0) for a, b in zip(starts, stops)])
+    oracle = window_rmse(truth, decoded - slow, 60.0)
+    worst = np.array([[w["rmse_cm"][a] for a in AXES] for w in oracle]).max(axis=0)
+    return {"check_error_rms": np.sqrt(np.mean(means**2, axis=0)) * 100, "within_check_sd": spread.mean(axis=0) * 100,
+            "slow_part_rms": np.sqrt(np.mean(slow_at**2, axis=0)) * 100,
+            "check_minus_slow_rms": np.sqrt(np.mean((means - slow_at) ** 2, axis=0)) * 100,
+            "oracle_worst_ratio": worst / first2}
 
 
 def main() -> int:
@@ -132,6 +168,11 @@ def main() -> int:
                   f"{_fmt(on['per_min'].max(axis=0) / base['first2'])}")
             print(f"   largest per-sample change of the drift correction: {jump:.3f} mm")
             print("   per minute with anchors: " + "; ".join(_fmt(r) for r in on["per_min"]))
+            diag = anchor_diagnosis(PositionDecoder(model).process(test_dc.eeg), test_dc.positions, A, base["first2"])
+            print(f"   what a check sees (cm): error over its anchor samples RMS {_fmt(diag['check_error_rms'])}, "
+                  f"s.d. within a check {_fmt(diag['within_check_sd'])}; the error's 30 s mean there "
+                  f"{_fmt(diag['slow_part_rms'])}, the check's error less that {_fmt(diag['check_minus_slow_rms'])}")
+            print(f"   worst minute with the error's 30 s mean removed (oracle) / first 2 min: {_fmt(diag['oracle_worst_ratio'])}")
 
     if not args.quick:
         print("\n== a model fitted on two 20 s calibrations (default settings)")
