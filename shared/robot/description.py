@@ -30,14 +30,25 @@ read at load time always matches the installed meshes.  Every geom is visual onl
 and fast, and the workspace map keeps the tool above the floor.
 
 The simulation parts a URDF cannot say are added to the MuJoCo model here, the same for every arm:
-physics at 1 kHz with ``implicitfast`` (as ``pa10.xml``), one velocity servo per joint (gain from the
-joint's inertia at the reference posture, range the URDF velocity limit, force range its effort
+physics at 1 kHz with ``implicitfast`` (as ``pa10.xml``), the motors' rotor inertia behind each
+joint (:data:`JOINT_ARMATURE`), one velocity servo per joint (gain from the joint's inertia at the
+reference posture, armature included; range the URDF velocity limit, force range its effort
 limit), gravity compensation on every moving body and no joint damping or friction (the URDF's, as
 the xArm7's ``<dynamics damping friction>``, are what a servo driver's integral velocity loop
 cancels in steady state, as it cancels gravity; a proportional MuJoCo servo would lag behind them,
 and one stiff enough to beat the xArm7's 1 N m of dry friction went unstable), a site ``tcp`` at
 the end-effector link, the ``home`` keyframe, a floor, a light and a camera ``front`` framed on the
 arm.
+
+Why the armature: a URDF gives the links' inertia and nothing of the motors, and without them a
+joint-space mode can weigh almost nothing.  On the xArm7 at home, joints 1 and 3 turn about one
+vertical axis, and turning them against each other moves only the small link between them (the
+mass matrix's smallest eigenvalue is 1.4e-4 kg m^2 against 1.5 for the largest).  Servos with
+diagonal gains then fought each other through that mode: a command of -1.5 rad/s on joint 1 alone
+left it turning at +2.9 rad/s with both servos at their force limits, and in live sessions the
+arm swung about its base, 0.3 m from the targets it was given (the Panda alike, less).  With the
+rotor inertia every joint has, that mode weighs what a real arm's does, and every joint of every
+arm follows a velocity command to 2e-3 rad/s (tested).
 """
 
 from __future__ import annotations
@@ -70,6 +81,10 @@ _PACKAGE_PREFIX = "package://example-robot-data/"
 # Velocity servo time constant (s) for the gains kv = M_ii(q_r) / tau: about what the PA-10's
 # hand-tuned gains give (S1: kv 1500 on ~1 kg m^2), a few physics steps.
 _SERVO_TIME_CONSTANT = 0.001
+
+# Reflected rotor inertia (kg m^2) added to every joint of a URDF-built arm: a URDF gives the links'
+# inertia only.  0.1 as MuJoCo Menagerie's models of these arms use (its SO-ARM100: joint armature 0.1).
+JOINT_ARMATURE = 0.1
 
 # Servo gains of joints whose inertia at q_r is tiny (the last wrist roll of a small arm) get at least
 # this, so they still follow their command within a period.
@@ -278,6 +293,7 @@ def mujoco_model_from_urdf(text: str, end_effector: str, joints: Sequence[str], 
     for joint in spec.joints:  # cancelled by the drivers' velocity loops (module notes)
         joint.damping = np.zeros_like(np.asarray(joint.damping, dtype=float))
         joint.frictionloss = 0.0
+        joint.armature = JOINT_ARMATURE  # the motor's rotor through its gearbox (module notes)
     # Gravity compensation on every body that moves: the bodies at or below the first joint's.
     moving = set()
     for joint in spec.joints:

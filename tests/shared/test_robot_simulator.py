@@ -174,3 +174,29 @@ def test_every_arm_is_held_by_gravity_compensation(arm_sim):
     for _ in range(500):
         s_sag = sagging.step(np.zeros(arm.n_joints))
     assert np.abs(s_sag.q - arm.q_ref).max() > np.abs(state.q - arm.q_ref).max()
+
+
+def test_every_joint_of_every_arm_follows_a_command_of_its_own(arm_sim):
+    """One joint commanded, the others held, each joint and sign in turn, the command ramped at the
+    arm's acceleration limit (as the controller's are) to half its velocity limit: every servo does
+    what it is told.  Without the motors' rotor inertia (JOINT_ARMATURE) the xArm7's joints 1 and
+    3, coaxial at home, fought through a mode of almost no inertia: -1.5 rad/s asked of joint 1 left
+    it at +2.9, and live sessions swung the arm about its base."""
+    arm, sim = arm_sim
+    n, period = arm.n_joints, sim.control_period
+    for j in range(n):
+        for sign in (-1.0, 1.0):
+            start = sim.reset()
+            top = sign * 0.5 * arm.limits.velocity[j]
+            rate = sign * arm.limits.acceleration[j] * period
+            command, travel = np.zeros(n), 0.0
+            for _ in range(100):  # 0.2 s
+                command[j] = max(top, command[j] + rate) if sign < 0 else min(top, command[j] + rate)
+                state = sim.step(command)
+                travel += command[j] * period
+            where = f"{arm.name} joint {j} toward {top:+.2f} rad/s"
+            np.testing.assert_allclose(state.qdot, command, atol=5e-3, err_msg=where)
+            moved = state.q - start.q
+            assert abs(moved[j] - travel) < 0.05 * abs(travel), f"{where}: moved {moved[j]:.4f} rad of {travel:.4f}"
+            others = np.abs(np.delete(moved, j)).max()
+            assert others < 0.03 * abs(travel), f"{where}: the other joints moved up to {others:.4f} rad"
