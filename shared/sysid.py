@@ -456,6 +456,83 @@ def _sqrt_and_inverse_sqrt(ev: FloatArray, vec: FloatArray) -> tuple[FloatArray,
     return (vec * root) @ vec.T, (vec / root) @ vec.T
 
 
+def _predictor_a_c(gram: FloatArray, where: NDArray[np.intp], m: int, l: int, i: int,
+                   n: int) -> tuple[FloatArray, FloatArray]:
+    """``A, C`` by the predictor-based route (step 5 of the module notes) from the Hankel Gram matrix.
+
+    ``gram`` is ``H H^T / j`` of the block Hankel matrix with ``2i`` block rows (block row ``r`` holds
+    ``z_{t+r} = [u; y]_{t+r}``); row ``where[r*(m+l) + c]`` of it belongs to block row ``r``, channel ``c``.
+    Every regression below is therefore an exact least-squares fit over the Hankel columns.  With ``t``
+    at block row ``p`` (the past ``z_{t-p} .. z_{t-1}``) and ``f = 2i - p`` future block rows:
+
+    1. the one-step predictor ``y_t = D u_t + sum_{k=1}^p Xi_k z_{t-k} + e_t`` (a VARX of order ``p``;
+       ``Xi_k = C Abar^{k-1} [Bbar, K]`` are the Markov parameters of the innovation predictor
+       ``x+ = Abar x + Bbar u + K y``);
+    2. future outputs with the future inputs and outputs taken out through ``D, Xi``:
+       ``Yt_{t+s} = y_{t+s} - D u_{t+s} - sum_{k=1}^{s} Xi_k z_{t+s-k} = C Abar^s x_t + e_{t+s}``;
+    3. the states ``x_t``: canonical variates of ``Gamma K_p`` (block row ``s`` holds ``Xi_{s+1} ..
+       Xi_p``, zero beyond), weighted by ``cov(Yt_f)^{-1/2}`` on the left and by the past's Cholesky
+       factor on the right;
+    4. ``[C, D]`` by regressing ``y_t`` on ``[x_t, u_t]``, then ``A`` by regressing ``x_{t+1}`` (the same
+       map applied to the past one sample later) on ``[x_t, u_t, e_t]``.
+    """
+    p_ch = m + l
+    past = i + i // 4 if (i - i // 4) * l > n else i
+    fut = 2 * i - past
+    width = gram.shape[0]
+
+    def rows(first_block: int, blocks: int, first: int, count: int) -> NDArray[np.intp]:
+        grid = np.arange(first_block, first_block + blocks)[:, None] * p_ch + np.arange(first, first + count)
+        return where[grid.ravel()]
+
+    def factor(g: FloatArray) -> tuple:
+        try:
+            return sla.cho_factor(g, check_finite=False)
+        except np.linalg.LinAlgError:  # rank-deficient regressors (the route forced on deterministic data)
+            return sla.cho_factor(g + np.eye(g.shape[0]) * (1e-12 * float(np.trace(g)) / g.shape[0]), check_finite=False)
+
+    def solve(x: FloatArray, y: FloatArray) -> FloatArray:
+        """Theta minimising |y - Theta x| over the Hankel columns (x, y: row maps onto H)."""
+        gx = x @ gram
+        return sla.cho_solve(factor(gx @ x.T), gx @ y.T, check_finite=False).T
+
+    z_past = rows(0, past, 0, p_ch)
+    u_now, y_now = rows(past, 1, 0, m), rows(past, 1, m, l)
+    reg = np.concatenate([u_now, z_past])
+    theta = sla.cho_solve(factor(gram[np.ix_(reg, reg)]), gram[np.ix_(reg, y_now)], check_finite=False).T
+    d = theta[:, :m]
+    xi = theta[:, m:].reshape(l, past, p_ch)  # coefficient of block row r, i.e. of lag past - r
+    gk = np.zeros((fut * l, past * p_ch))
+    y_tilde = np.zeros((fut * l, width))
+    for s in range(fut):
+        band = slice(s * l, (s + 1) * l)
+        # Xi_{s+p-r} on block row r >= s: xi's block rows 0 .. p-1-s.
+        gk[band, s * p_ch :] = xi[:, : past - s].reshape(l, -1)
+        y_tilde[band, rows(past + s, 1, m, l)] = np.eye(l)
+        y_tilde[band, rows(past + s, 1, 0, m)] -= d
+        k = min(s, past)
+        if k:  # Xi_1 .. Xi_k on block rows past+s-1 .. past+s-k: xi's block rows past-k .. past-1
+            y_tilde[band, rows(past + s - k, k, 0, p_ch)] -= xi[:, past - k :].reshape(l, -1)
+    ev, vec = np.linalg.eigh(y_tilde @ gram @ y_tilde.T)
+    _, w_inv_sqrt = _sqrt_and_inverse_sqrt(ev, vec)
+    chol = np.linalg.cholesky(gram[np.ix_(z_past, z_past)] + np.eye(z_past.size) * (1e-12 * float(np.trace(gram)) / width))
+    weighted = w_inv_sqrt @ gk @ chol
+    s_w, u_w = np.linalg.eigh(weighted @ weighted.T)  # left singular vectors, ascending
+    lead = u_w[:, ::-1][:, :n] / np.sqrt(np.sqrt(np.maximum(s_w[::-1][:n], np.finfo(np.float64).tiny)))
+    to_state = lead.T @ w_inv_sqrt @ gk  # x_t = to_state z_past
+    x_now = np.zeros((n, width))
+    x_now[:, z_past] = to_state
+    x_next = np.zeros((n, width))
+    x_next[:, rows(1, past, 0, p_ch)] = to_state
+    pick_u, pick_y = np.zeros((m, width)), np.zeros((l, width))
+    pick_u[np.arange(m), u_now] = 1.0
+    pick_y[np.arange(l), y_now] = 1.0
+    cd = solve(np.vstack([x_now, pick_u]), pick_y)
+    c = cd[:, :n]
+    innovation = pick_y - c @ x_now - cd[:, n:] @ pick_u
+    a = solve(np.vstack([x_now, pick_u, innovation]), x_next)[:, :n]
+    return a, c
+
 def _observability(a: FloatArray, c: FloatArray, i: int) -> FloatArray:
     """``Gamma_i = [C; CA; ...; CA^{i-1}]`` (eq. 10)."""
     blocks = [c]
@@ -485,7 +562,7 @@ def n4sid(
     feedthrough: bool = True,
     stabilize: bool = True,
     method: Literal["auto", "gram", "ridge", "qr"] = "auto",
-    weighting: Literal["auto", "cva", "moesp"] = "auto",
+    weighting: Literal["auto", "cva", "moesp", "predictor"] = "auto",
 ) -> N4SIDResult:
     """Identify ``(A, B, C, D, Q, R, S)`` from inputs ``u`` and outputs ``y`` by N4SID (eqs. 10-24).
 
@@ -586,8 +663,8 @@ def n4sid(
             raise ValueError(f"max_order must be between 1 and {n_max}; got {auto_max}")
     if method not in ("auto", "gram", "ridge", "qr"):
         raise ValueError(f"method must be 'auto', 'gram', 'ridge' or 'qr'; got {method!r}")
-    if weighting not in ("auto", "cva", "moesp"):
-        raise ValueError(f"weighting must be 'auto', 'cva' or 'moesp'; got {weighting!r}")
+    if weighting not in ("auto", "cva", "moesp", "predictor"):
+        raise ValueError(f"weighting must be 'auto', 'cva', 'moesp' or 'predictor'; got {weighting!r}")
 
     # Step 1: scale every channel to unit RMS (undone at the end).
     su = np.sqrt(np.mean(u_arr * u_arr, axis=0))
@@ -604,7 +681,7 @@ def n4sid(
     # Step 2: L of the LQ factorisation H = L Q^T, rows ordered [Uf; Up; Yp; Yf].
     two_i = 2 * i
     perm = _hankel_order(m, l, i)
-    r_upper, used = None, "gram"
+    r_upper, used, gram = None, "gram", None
     if method in ("auto", "gram", "ridge"):
         j_cols = n_samples - two_i + 1
         gram = _gram(z, two_i)[np.ix_(perm, perm)] / j_cols
@@ -612,7 +689,8 @@ def n4sid(
             r_upper = _r_from_gram(z, two_i, perm, gram)
         if r_upper is None and method in ("auto", "ridge"):
             r_upper, used = _r_from_gram(z, two_i, perm, gram, ridge=GRAM_RIDGE), "ridge"
-        del gram
+        if used != "gram":
+            gram = None  # the predictor route (step 5) then uses L L^T, ridge or Householder
     if r_upper is None:
         if method in ("gram", "ridge"):
             raise ValueError(
@@ -638,23 +716,28 @@ def n4sid(
     u_svd, sv, _ = np.linalg.svd(l32, full_matrices=False)
     n = order if order is not None else select_order(sv, rule=order_rule, max_order=auto_max, min_order=min(min_order, auto_max))
     used_weighting = weighting
-    if weighting != "moesp":
+    if weighting in ("auto", "cva"):
         # W1 = (Y_f Pi_{Uf-perp} Y_f^T)^{-1/2}, with Y_f Pi_{Uf-perp} = [L32 L33] [Q2; Q3]^T.
         y_perp = lo[k0:, mi:]
         ev, vec = np.linalg.eigh(y_perp @ y_perp.T)
         if weighting == "auto":
-            used_weighting = "cva" if ev[0] >= CVA_MIN_EIGENVALUE_RATIO * ev[-1] else "moesp"
-    if used_weighting == "cva":
-        w_sqrt, w_inv_sqrt = _sqrt_and_inverse_sqrt(ev, vec)
-        u_w, s_w, _ = np.linalg.svd(w_inv_sqrt @ l32, full_matrices=False)
-        gamma = w_sqrt @ (u_w[:, :n] * np.sqrt(s_w[:n]))  # eq. 16 through W1^{-1}
+            used_weighting = "predictor" if ev[0] >= CVA_MIN_EIGENVALUE_RATIO * ev[-1] else "moesp"
+    if used_weighting == "predictor":
+        # Step 5b: A and C by the predictor-based route, from the Gram matrix in interleaved row order.
+        where = np.empty_like(perm)
+        where[perm] = np.arange(perm.size)
+        a, c = _predictor_a_c(lo @ lo.T if gram is None else gram, where, m, l, i, n)
     else:
-        gamma = u_svd[:, :n] * np.sqrt(sv[:n])  # eq. 16
-
-    # Step 5: A and C from the shift invariance of Gamma_i (eq. 10): Gamma_{i-1} A = Gamma_i without its
-    # first block row, in the least-squares sense; C is the first block row.
-    a = np.linalg.lstsq(gamma[:-l], gamma[l:], rcond=None)[0]
-    c = gamma[:l].copy()
+        if used_weighting == "cva":
+            w_sqrt, w_inv_sqrt = _sqrt_and_inverse_sqrt(ev, vec)
+            u_w, s_w, _ = np.linalg.svd(w_inv_sqrt @ l32, full_matrices=False)
+            gamma = w_sqrt @ (u_w[:, :n] * np.sqrt(s_w[:n]))  # eq. 16 through W1^{-1}
+        else:
+            gamma = u_svd[:, :n] * np.sqrt(sv[:n])  # eq. 16
+        # Step 5: A and C from the shift invariance of Gamma_i (eq. 10): Gamma_{i-1} A = Gamma_i without its
+        # first block row, in the least-squares sense; C is the first block row.
+        a = np.linalg.lstsq(gamma[:-l], gamma[l:], rcond=None)[0]
+        c = gamma[:l].copy()
     reflected = 0
     if stabilize:
         a, reflected = reflect_unstable_poles(a)

@@ -103,11 +103,12 @@ def test_poles_within_1e_2(model: N4SIDResult) -> None:
     assert pole_error(TRUE_POLES, np.linalg.eigvals(model.A)) < 1e-2
 
 
-def _random_system(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _random_system(seed: int, draw: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """True poles, ``u`` and ``y`` of system ``seed`` of ``benchmarks/bench_sysid_accuracy.py``.
 
     Two real poles in [0.80, 0.99] and a complex pair of radius [0.80, 0.95] at [0.3, 1.2] rad, no two
     closer than 0.03, in a random orthogonal basis; the inputs and the noise of :class:`Experiment`.
+    ``draw`` 0 is the benchmark's recording; other draws keep the system and redraw inputs and noise.
     """
     rng = np.random.default_rng(seed)
     while True:
@@ -122,6 +123,8 @@ def _random_system(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     basis = np.linalg.qr(rng.standard_normal((4, 4)))[0]
     a = basis @ modal @ basis.T
     b, c, d = rng.standard_normal((4, 6)), rng.standard_normal((3, 4)), 0.5 * rng.standard_normal((3, 6))
+    if draw:
+        rng = np.random.default_rng([seed, draw])
     u = sps.lfilter([1.0], [1.0, -0.9], rng.standard_normal((N_SAMPLES, 6)), axis=0)
     y0 = simulate(a, b, c, d, u)
     noise = simulate(a, np.zeros((4, 6)), c, np.zeros((3, 6)), u, 0.3 * rng.standard_normal((N_SAMPLES, 4)))
@@ -134,23 +137,40 @@ def test_poles_within_1e_2_on_a_second_random_system() -> None:
     # Issue 16, part 3: a complex pair (radius 0.85) that the outputs show weakly next to a dominant
     # slow pole (0.968).  Ranking the projection's directions by energy (W1 = I, weighting="moesp",
     # the model before issue 16) put this pair 0.49 off here (a textbook N4SID: 0.63, SIPPY: 0.46);
-    # the CVA weighting finds it within 0.0065.
+    # the CVA weighting finds it within 0.0065, the predictor route (the default) within 0.0087.
     poles, u, y = _random_system(261)
     result = n4sid(u, y, order=4)
-    assert result.weighting == "cva"  # noisy outputs: the automatic choice
+    assert result.weighting == "predictor"  # noisy outputs: the automatic choice
     assert pole_error(poles, np.linalg.eigvals(result.A)) < 1e-2
+    cva = n4sid(u, y, order=4, weighting="cva")
+    assert pole_error(poles, np.linalg.eigvals(cva.A)) < 1e-2
+
+
+def test_predictor_route_on_three_draws_of_a_third_random_system() -> None:
+    # System 13 of the accuracy benchmark, its recording and two more draws of inputs and noise: the
+    # predictor route's worst pole error is 0.0035 (CVA's 0.0105, W1 = I's 0.0107, the benchmark's
+    # textbook N4SID's 0.0116).  Removing the future inputs by the VARX predictor instead of projecting
+    # them out keeps the part of the state that coloured inputs share with their own future.
+    errors = []
+    for draw in range(3):
+        poles, u, y = _random_system(13, draw)
+        result = n4sid(u, y, order=4)
+        assert result.weighting == "predictor"
+        errors.append(pole_error(poles, np.linalg.eigvals(result.A)))
+    assert max(errors) < 5e-3
 
 
 def test_automatic_weighting_keeps_w1_identity_on_deterministic_outputs(experiment: Experiment) -> None:
     # CVA needs outputs noisy in every direction; noise-free (or low-passed) outputs get W1 = I.
     e = experiment
-    assert n4sid(e.u[:8000], e.y[:8000]).weighting == "cva"
+    assert n4sid(e.u[:8000], e.y[:8000]).weighting == "predictor"
     exact = n4sid(e.u[:8000], e.y0[:8000], order=4)
     assert exact.weighting == "moesp"
-    # Forced, CVA's floored weight still finds the noise-free system.
-    forced = n4sid(e.u[:8000], e.y0[:8000], order=4, weighting="cva")
-    assert forced.weighting == "cva"
-    assert pole_error(TRUE_POLES, np.linalg.eigvals(forced.A)) < 1e-8
+    # Forced, CVA's floored weight and the predictor route still find the noise-free system.
+    for weighting in ("cva", "predictor"):
+        forced = n4sid(e.u[:8000], e.y0[:8000], order=4, weighting=weighting)
+        assert forced.weighting == weighting
+        assert pole_error(TRUE_POLES, np.linalg.eigvals(forced.A)) < 1e-8
 
 
 def test_moesp_weighting_is_eq_23_with_w1_identity(experiment: Experiment) -> None:
@@ -439,7 +459,7 @@ def test_transposed_arrays_get_a_hint(shapes, message) -> None:
         ({"max_order": 50}, ValueError, r"max_order must be between 1 and 19; got 50"),
         ({"order_rule": "aic"}, ValueError, r"order_rule must be"),
         ({"method": "svd"}, ValueError, r"method must be 'auto', 'gram', 'ridge' or 'qr'"),
-        ({"weighting": "n4sid"}, ValueError, r"weighting must be 'auto', 'cva' or 'moesp'"),
+        ({"weighting": "n4sid"}, ValueError, r"weighting must be 'auto', 'cva', 'moesp' or 'predictor'"),
         ({"order": 2.0}, TypeError, r"order must be an integer; got float"),
         ({"order": True}, TypeError, r"order must be an integer; got a bool"),
         ({"block_rows": "20"}, TypeError, r"block_rows must be an integer; got str"),
