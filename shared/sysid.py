@@ -10,9 +10,11 @@ The model is the combined deterministic-stochastic state-space system
 
 (eq. 9 with the feed-through ``D`` of eq. 11, noise covariances of eq. 24).  :func:`n4sid` follows the
 robust combined algorithm of Van Overschee & De Moor (Automatica 30(1), 1994, and their 1996 book,
-Fig. 4.8), which the paper cites as [17], [18], with the canonical-variate weight of the same book's
-unifying theorem in step 4 when the outputs are noisy, and ``A, C`` from the shift invariance of
-``Gamma_i`` in step 5 (issue 16: more accurate poles, same cost).  Each step and the paper's equation it carries out:
+Fig. 4.8), which the paper cites as [17], [18], with ``A, C`` from the shift invariance of ``Gamma_i``
+in step 5 when the outputs are numerically deterministic (as the paper's low-passed positions are),
+and from a predictor-based route (step 5b: a VARX predictor takes the future inputs out, canonical
+variates give the states) when they are noisy (issue 16: more accurate poles, same cost).  Each step
+and the paper's equation it carries out:
 
 1. **Block Hankel matrices (eq. 12).**  Inputs and outputs are scaled to unit RMS per channel (the
    subspace weighting, the order rule and the conditioning then do not depend on units; the matrices are
@@ -41,7 +43,11 @@ unifying theorem in step 4 when the outputs are noisy, and ``A, C`` from the shi
    ``U_f`` (``W2``, the robust algorithm's choice: the column space, i.e. ``Gamma_i``, is unchanged and
    the weighted matrix is simply the block ``L_32`` of ``L``, no inverse needed).  The unweighted ``T``
    of eq. 14 needs ``L_22^+`` and was tried: with inputs low-passed at 2 Hz at 500 Hz, as the paper's
-   EEG features are, its poles were off by 0.3-1.7, the weighted ones within 0.01.
+   EEG features are, its poles were off by 0.3-1.7, the weighted ones within 0.01.  On noisy,
+   well-conditioned data (the random systems of ``benchmarks/bench_sysid_accuracy.py``) it was no
+   better either: per-system RMS pole error over 4 draws of seeds 0..19, median / worst, 0.0048 /
+   0.040 unweighted against 0.0040 / 0.048 weighted (``W1 = I``), with CVA's ``W1`` 0.0045 / 0.033
+   against 0.0041 / 0.032; over 3 draws of seeds 20..59, 0.0041 / 0.014 against 0.0043 / 0.011.
 4. **SVD and order (eqs. 15-16).**  ``L_32 = U S V^T``; ``singular_values`` are ``S``, and the order is
    chosen from them by :func:`select_order` (rule documented there) unless ``order=`` is given.
    ``Gamma_i`` is then taken from the SVD of ``W1 L_32`` with the canonical-variate (CVA) weight on
@@ -57,8 +63,10 @@ unifying theorem in step 4 when the outputs are noisy, and ``A, C`` from the shi
    median / worst pole error went from 0.0045 / 0.047 to 0.0042 / 0.034; over 40 other such systems
    with 5 noise draws each, the per-system RMS error was lower on 23 of them, by 2.5 % in geometric
    mean: on typical systems the weighting matters little.  What remains on the hardest systems is
-   the subspace step's own variance: a prediction-error (maximum-likelihood) fit, some 200 times
-   slower, is off by 0.013 where CVA is off by 0.031 (RMS over 5 draws of that benchmark's seed 12).
+   largely the data's: a prediction-error (maximum-likelihood) fit, some 200 times slower, is off by
+   0.013 where CVA is off by 0.031 (RMS over 5 draws of that benchmark's seed 12); started from the
+   true system it is off by 0.0134, 0.0076 and 0.0124 on three draws of seed 12 (the first the
+   benchmark's) and by 0.0062, 0.0074 and 0.0115 on seed 18.
    CVA presumes that the outputs carry noise in every direction, i.e. that ``Y_f Pi_{Uf-perp} Y_f^T``
    is well conditioned: its smallest eigenvalue is 3e-4 of its largest on the tests' 10 dB system,
    3e-9 at 60 dB.  Positions low-passed at 3 Hz and sampled at the EEG rate are not: on every fit of
@@ -67,12 +75,13 @@ unifying theorem in step 4 when the outputs are noisy, and ``A, C`` from the shi
    rounding and favours the slowest, most predictable directions; forced on that data, the paper's
    literal B and D (``fit --focus prediction``) decoded Experiment II 58/66/323 cm RMS off instead
    of 7.5/5.4/9.3 cm (3 trials; the default decoder, whose B and D are re-fitted, moved by -0.01 to
-   +0.04 of mean CC).  So ``weighting="auto"`` (the default) uses CVA while that ratio is at least
-   ``CVA_MIN_EIGENVALUE_RATIO`` (1e-8) and ``W1 = I`` below it, which keeps the paper's pipeline on
-   the model it had; ``"cva"`` and ``"moesp"`` force one.  With CVA forced on rank-deficient data,
-   ``W1``'s eigenvalues are floored at ``CVA_FLOOR`` (1e-12) of the largest so that the weight stays
-   finite; the directions this amplifies carry rounding only.  The singular values are those of
-   ``W1 = I`` under every weighting because the order rule was tuned on them.
+   +0.04 of mean CC).  So ``weighting="auto"`` (the default) uses the predictor route of step 5b,
+   which contains the same canonical-variate step and needs the same noise, while that ratio is at
+   least ``CVA_MIN_EIGENVALUE_RATIO`` (1e-8), and ``W1 = I`` below it, which keeps the paper's
+   pipeline on the model it had; ``"cva"``, ``"moesp"`` and ``"predictor"`` force one.  With CVA forced
+   on rank-deficient data, ``W1``'s eigenvalues are floored at ``CVA_FLOOR`` (1e-12) of the largest so
+   that the weight stays finite; the directions this amplifies carry rounding only.  The singular
+   values are those of ``W1 = I`` under every route because the order rule was tuned on them.
 5. **A and C from the shift invariance of** ``Gamma_i`` **(eq. 10).**  ``Gamma_{i-1} A`` is ``Gamma_i``
    without its first block row, solved by least squares; ``C`` is the first block row.  With
    ``W1 = I`` this *is* eq. 23's ``A = H_11, C = H_21`` over the state sequences ``Gamma_i^+ Z_i``,
@@ -83,7 +92,36 @@ unifying theorem in step 4 when the outputs are noisy, and ``A, C`` from the shi
    of the worst pole error was 0.0045 against 0.0053 from eq. 23.  Eigenvalues of ``A`` outside the
    unit circle (possible on short or badly excited data) are reflected, ``lambda -> 1/conj(lambda)``,
    inside a real Schur form, so the model is always usable for decoding (``stabilize=False`` keeps
-   them; ``reflected_poles`` counts them).
+   them; ``reflected_poles`` counts them; this applies to step 5b's ``A`` too).
+
+   **5b. The predictor-based route** (``weighting="predictor"``, the default on noisy outputs;
+   :func:`_predictor_a_c`).  Steps 3-5 remove the future inputs by projecting onto their orthogonal
+   complement.  With coloured inputs that also removes the part of the state the past inputs share
+   with the future ones, i.e. much of the signal (AR(1) inputs with pole 0.9 in the benchmark).  The
+   predictor route removes instead the future inputs' *effect*, which the innovation predictor
+   ``x+ = Abar x + Bbar u + K y`` (``Abar = A - KC``) makes linear: a VARX of order ``p``,
+   ``y_t = D u_t + sum_k Xi_k z_{t-k} + e_t``, estimates its Markov parameters ``Xi_k = C Abar^{k-1}
+   [Bbar K]``; the corrected future ``y_{t+s} - D u_{t+s} - sum_{k<=s} Xi_k z_{t+s-k}`` is
+   ``C Abar^s x_t + e_{t+s}``; the canonical variates of ``Gamma K_p`` (built from ``Xi``, whitened by
+   the corrected future's covariance on the left and the past's on the right) give the states
+   ``x_t`` as a map of the past; ``[C, D]`` and then ``A`` (with ``B, K``) are regressions of ``y_t``
+   on ``[x_t, u_t]`` and of ``x_{t+1}`` on ``[x_t, u_t, e_t]`` (the SSARX / PBSID family of Jansson
+   and Chiuso).  Every sequence is a row combination of the block Hankel matrix, so all of it is
+   linear algebra on its Gram matrix ``L L^T`` (no pass over the data; about 1 ms).  Of the ``2i``
+   block rows, ``p = i + i/4`` are past (25 at ``i = 20``; against ``p = i`` it lowered the worst
+   per-system RMS error below from 0.018 to 0.014 on seeds 20..59 and from 0.024 to 0.020 on seeds
+   0..19, 4 draws, at the same median; ``p = 3i/4`` was worse, ``p = 3i/2`` no better), ``f = 2i - p``
+   future (``p = i`` when ``f l`` would not exceed ``n``).  Over fits of the
+   accuracy benchmark's systems (worst pole error of each fit; median / 90th percentile / worst over
+   fits, then the median and worst per-system RMS): seeds 0..19, 3 draws each, predictor 0.0034 /
+   0.011 / 0.030 and 0.0036 / 0.021, CVA 0.0039 / 0.012 / 0.035 and 0.0042 / 0.027, the benchmark's
+   textbook N4SID 0.0039 / 0.011 / 0.063 and 0.0043 / 0.045; seeds 20..59, 2 draws, predictor
+   0.0029 / 0.0064 / 0.020 and 0.0032 / 0.017, CVA 0.0037 / 0.0074 / 0.013 and 0.0037 / 0.0099,
+   textbook 0.0039 / 0.0087 / 0.015 and 0.0040 / 0.014.  So the typical error drops by 15-20 %
+   against either; the worst systems stay near the maximum-likelihood fit's floor (step 4), and on
+   some (seed 26) CVA is the better of the two.  Choosing between the two models by their
+   prediction-error likelihood (about 40 ms more) did not help: 0.0029 / 0.0064 / 0.020 on seeds
+   20..59, unchanged.
 6. **B and D (eqs. 21-22).**  ``Gamma_i`` and ``Gamma_{i-1}`` are rebuilt from ``A, C`` (eq. 10).  The
    input terms ``H_12, H_22`` of eq. 20 are linear in ``[D; B]`` through the Toeplitz matrices ``H_i,
    H_{i-1}`` (eq. 11).  Rather than fitting ``H_12, H_22`` freely and solving eqs. 21-22 afterwards, the
@@ -117,8 +155,8 @@ FloatArray = NDArray[np.float64]
 
 #: The Gram (Cholesky) route is trusted while cond(L) stays below this; see step 2 of the module notes.
 GRAM_COND_LIMIT = 1e7
-#: ``weighting="auto"`` uses CVA while the smallest eigenvalue of ``Y_f Pi_{Uf-perp} Y_f^T`` is at least this
-#: share of its largest, i.e. while the outputs carry noise in every direction (step 4 of the notes).
+#: ``weighting="auto"`` uses the predictor route (step 5b) while the smallest eigenvalue of ``Y_f Pi_{Uf-perp} Y_f^T``
+#: is at least this share of its largest, i.e. while the outputs carry noise in every direction (step 4 of the notes).
 CVA_MIN_EIGENVALUE_RATIO = 1e-8
 #: Eigenvalue floor of the CVA weight's covariance, relative to its largest eigenvalue (step 4 of the notes).
 CVA_FLOOR = 1e-12
@@ -148,7 +186,8 @@ class N4SIDResult:
     reflected_poles : int
         How many eigenvalues of the least-squares ``A`` lay outside the unit circle and were reflected.
     weighting : str
-        ``"cva"`` or ``"moesp"``: the left weight ``W1`` that gave ``Gamma_i`` (step 4 of the module notes).
+        ``"predictor"``, ``"cva"`` or ``"moesp"``: the route that gave ``A, C`` (steps 4-5b of the module
+        notes): the predictor-based route, or ``Gamma_i`` with the left weight ``W1`` of CVA or ``W1 = I``.
     """
 
     A: FloatArray
@@ -485,11 +524,14 @@ def _predictor_a_c(gram: FloatArray, where: NDArray[np.intp], m: int, l: int, i:
         grid = np.arange(first_block, first_block + blocks)[:, None] * p_ch + np.arange(first, first + count)
         return where[grid.ravel()]
 
+    def ridged(g: FloatArray) -> FloatArray:
+        return g + np.eye(g.shape[0]) * (GRAM_RIDGE * float(np.trace(g)) / g.shape[0])
+
     def factor(g: FloatArray) -> tuple:
         try:
             return sla.cho_factor(g, check_finite=False)
         except np.linalg.LinAlgError:  # rank-deficient regressors (the route forced on deterministic data)
-            return sla.cho_factor(g + np.eye(g.shape[0]) * (1e-12 * float(np.trace(g)) / g.shape[0]), check_finite=False)
+            return sla.cho_factor(ridged(g), check_finite=False)
 
     def solve(x: FloatArray, y: FloatArray) -> FloatArray:
         """Theta minimising |y - Theta x| over the Hankel columns (x, y: row maps onto H)."""
@@ -515,7 +557,7 @@ def _predictor_a_c(gram: FloatArray, where: NDArray[np.intp], m: int, l: int, i:
             y_tilde[band, rows(past + s - k, k, 0, p_ch)] -= xi[:, past - k :].reshape(l, -1)
     ev, vec = np.linalg.eigh(y_tilde @ gram @ y_tilde.T)
     _, w_inv_sqrt = _sqrt_and_inverse_sqrt(ev, vec)
-    chol = np.linalg.cholesky(gram[np.ix_(z_past, z_past)] + np.eye(z_past.size) * (1e-12 * float(np.trace(gram)) / width))
+    chol = np.linalg.cholesky(ridged(gram[np.ix_(z_past, z_past)]))
     weighted = w_inv_sqrt @ gk @ chol
     s_w, u_w = np.linalg.eigh(weighted @ weighted.T)  # left singular vectors, ascending
     lead = u_w[:, ::-1][:, :n] / np.sqrt(np.sqrt(np.maximum(s_w[::-1][:n], np.finfo(np.float64).tiny)))
@@ -593,13 +635,14 @@ def n4sid(
         How the LQ factor is computed: the Gram matrix, then the ridged Gram matrix, then Householder
         (``"auto"``), or one route forced.  ``"gram"`` and ``"ridge"`` raise ``ValueError`` when their
         Cholesky fails or is too ill-conditioned.
-    weighting : {"auto", "cva", "moesp"}, default "auto", keyword-only
-        The left weight ``W1`` of the projection whose SVD gives ``Gamma_i`` (step 4 of the module
-        notes): canonical variates (``"cva"``), ``W1 = I`` (``"moesp"``: the model of this function
-        before issue 16, eq. 16 of the paper applied to the weighted ``T``), or CVA when the outputs
-        are noisy in every direction and ``W1 = I`` when they are numerically deterministic, as
-        low-passed positions are (``"auto"``).  The order evidence is the same for all; the result's
-        ``weighting`` says which was used.
+    weighting : {"auto", "cva", "moesp", "predictor"}, default "auto", keyword-only
+        How ``A`` and ``C`` are estimated (steps 4-5b of the module notes): from ``Gamma_i``, the SVD of
+        the projection with the left weight of canonical variates (``"cva"``) or ``W1 = I``
+        (``"moesp"``: the model of this function before issue 16, eq. 16 of the paper applied to the
+        weighted ``T``); by the predictor-based route (``"predictor"``); or the predictor route when
+        the outputs are noisy in every direction and ``W1 = I`` when they are numerically
+        deterministic, as low-passed positions are (``"auto"``).  The order evidence is the same for
+        all; the result's ``weighting`` says which was used.
 
     Returns
     -------
