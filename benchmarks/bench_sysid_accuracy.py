@@ -5,11 +5,16 @@ Issue 16, part 3.  Each system is drawn from a fixed seed (0..19 by default): a 
 angle of [0.3, 1.2] rad, no two poles closer than 0.03 (the test system's are 0.99, 0.95 and
 0.9 exp(+-0.6j)); a random orthogonal modal basis, ``B``, ``C`` standard normal, ``D`` half that;
 ``m = 6`` coloured (AR(1), pole 0.9) inputs, ``l = 3`` outputs, process and measurement noise
-scaled to an output SNR of 10 dB (the noise model of ``bench_sysid.py`` and the tests),
+scaled to an output SNR of 10 dB (the noise model of ``bench_sysid.py`` and the tests; with
+``--measurement-noise-only``, white measurement noise alone at the same SNR, the other reading of the
+issue's "10 dB output noise"),
 ``N = 30,000``, block rows 20, one BLAS thread.  Every method is given the true order 4:
 
-* ``ours``: :func:`shared.sysid.n4sid` as shipped (``weighting="auto"``, which is CVA on these noisy
-  outputs; ``A`` from the shift invariance);
+* ``ours``: :func:`shared.sysid.n4sid` as shipped (``weighting="auto"``, which is the predictor-based
+  route on these noisy outputs: a VARX predictor removes the future inputs and outputs, canonical
+  variates give the states, ``A`` and ``C`` come from state regressions);
+* ``ours, weighting='cva'``: the CVA-weighted ``Gamma_i`` with ``A`` from its shift invariance, the
+  default before the predictor route;
 * ``ours, weighting='moesp'``: the same with ``W1 = I``, which is the model before issue 16 (its
   ``A`` from eq. 23 equals the shift-invariance one exactly; see the module notes of ``shared.sysid``);
 * ``plain LQ``: a textbook N4SID written here: Householder QR of the block Hankel matrix (its LQ),
@@ -29,13 +34,15 @@ every method's pole error; then per method the median and worst pole error over 
 seed of the worst) and the wall time (ours: per system the median of 5 runs; the others one run; all
 after a warm-up), summed over the systems, and with ``--ml`` the median and worst distance of its
 poles to the ML fit's; then the speed ratio SIPPY / ours, how often ours' own order rule (no order
-given) picks 4 and how often its automatic weighting chose CVA, and the largest pole difference
+given) picks 4 and how often its automatic weighting chose the predictor route, and the largest pole difference
 between ours on its Gram route and ours forced onto Householder (``method='qr'``), which is the Gram
 route's conditioning at work.
 
 Targets (issue 16): ours' median pole error <= the plain LQ one's, ours' worst < 0.01, SIPPY's time /
 ours >= 50.  Exit status 1 when one is missed.  Single draws decide the first two: on seeds 0..19 the
-ML fit's own worst is 0.0135 (seed 12) and its median 0.0037, above the plain LQ's 0.0034.
+ML fit's own worst is 0.0135 (seed 12) and its median 0.0037, above the plain LQ's 0.0034; started
+from the true system, the ML fit of seed 12 is off by 0.0134, 0.0076 and 0.0124 on three draws of
+inputs and noise (the first this benchmark's), of seed 18 by 0.0062, 0.0074 and 0.0115.
 
 Run: ``.venv/bin/python benchmarks/bench_sysid_accuracy.py [--systems 20] [--first-seed 0] [--ml]``
 (needs the ``bench`` extra, ``pip install -e '.[bench]'``, for ``sippy-unipi``; about 2 minutes, 5
@@ -95,8 +102,12 @@ def random_poles(rng: np.random.Generator) -> np.ndarray:
 from bench_sysid import simulate  # noqa: E402  (the same modal simulation as issue 2's benchmark)
 
 
-def random_system(seed: int, n_samples: int = N_SAMPLES) -> dict[str, np.ndarray]:
-    """True poles and one recording ``u, y`` of the random system drawn from ``seed``."""
+def random_system(seed: int, n_samples: int = N_SAMPLES, process_noise: float = 0.3) -> dict[str, np.ndarray]:
+    """True poles and one recording ``u, y`` of the random system drawn from ``seed``.
+
+    ``process_noise`` is the s.d. of ``w`` relative to the measurement noise's before the common gain
+    (0.3 as in the tests; 0 gives white measurement noise only, ``--measurement-noise-only``).
+    """
     rng = np.random.default_rng(seed)
     poles = random_poles(rng)
     modal = np.zeros((4, 4))
@@ -109,7 +120,7 @@ def random_system(seed: int, n_samples: int = N_SAMPLES) -> dict[str, np.ndarray
     u = sps.lfilter([1.0], [1.0, -0.9], rng.standard_normal((n_samples, 6)), axis=0)  # coloured inputs
     y0 = simulate(a, b, c, d, u)
     # Process noise through the system plus measurement noise, one gain for both (as in the tests).
-    noise = simulate(a, np.zeros((4, 6)), c, np.zeros((3, 6)), u, 0.3 * rng.standard_normal((n_samples, 4)))
+    noise = simulate(a, np.zeros((4, 6)), c, np.zeros((3, 6)), u, process_noise * rng.standard_normal((n_samples, 4)))
     noise += rng.standard_normal((n_samples, 3))
     gain = np.sqrt(y0.var(axis=0).sum() / noise.var(axis=0).sum() / 10 ** (SNR_DB / 10))
     return {"poles": poles, "u": u, "y": y0 + gain * noise}
@@ -223,7 +234,7 @@ def _timed(fit, repeat: int = 1):
     return result, float(np.median(times))
 
 
-def run(seeds: list[int], ml: bool = False) -> tuple[dict[str, dict], dict[str, float | int]]:
+def run(seeds: list[int], ml: bool = False, process_noise: float = 0.3) -> tuple[dict[str, dict], dict[str, float | int]]:
     from sippy_unipi import system_identification
 
     def sippy(u, y):
@@ -232,6 +243,7 @@ def run(seeds: list[int], ml: bool = False) -> tuple[dict[str, dict], dict[str, 
 
     methods = {
         "ours": (lambda u, y: n4sid(u, y, order=ORDER, block_rows=BLOCK_ROWS).A, REPEAT),
+        "ours_cva": (lambda u, y: n4sid(u, y, order=ORDER, block_rows=BLOCK_ROWS, weighting="cva").A, REPEAT),
         "ours_moesp": (lambda u, y: n4sid(u, y, order=ORDER, block_rows=BLOCK_ROWS, weighting="moesp").A, REPEAT),
         "plain": (lambda u, y: plain_lq_n4sid(u, y, ORDER, BLOCK_ROWS)[0], 1),
         "sippy": (sippy, 1),
@@ -242,9 +254,9 @@ def run(seeds: list[int], ml: bool = False) -> tuple[dict[str, dict], dict[str, 
     rows = {name: {"errors": [], "seconds": [], "to_ml": []} for name in methods}
     if ml:
         rows["ml"] = {"errors": [], "seconds": [], "to_ml": []}
-    order_hits, cva_hits, route_gap = 0, 0, 0.0
+    order_hits, predictor_hits, route_gap = 0, 0, 0.0
     for seed in seeds:
-        data = random_system(seed)
+        data = random_system(seed, process_noise=process_noise)
         u, y = data["u"], data["y"]
         poles = {}
         for name, (fit, repeat) in methods.items():
@@ -260,13 +272,13 @@ def run(seeds: list[int], ml: bool = False) -> tuple[dict[str, dict], dict[str, 
                 rows[name]["to_ml"].append(pole_error(best, poles[name]))
         default = n4sid(u, y, block_rows=BLOCK_ROWS)
         order_hits += default.order == ORDER
-        cva_hits += default.weighting == "cva"
+        predictor_hits += default.weighting == "predictor"
         gram = np.sort_complex(np.linalg.eigvals(n4sid(u, y, order=ORDER, block_rows=BLOCK_ROWS, method="gram").A))
         qr = np.sort_complex(np.linalg.eigvals(n4sid(u, y, order=ORDER, block_rows=BLOCK_ROWS, method="qr").A))
         route_gap = max(route_gap, float(np.abs(gram - qr).max()))
         print(f"  seed {seed:3d}: pole error " + ", ".join(f"{name} {row['errors'][-1]:.4f}" for name, row in rows.items()),
               flush=True)
-    extra = {"order_hits": order_hits, "cva_hits": cva_hits, "route_gap": route_gap}
+    extra = {"order_hits": order_hits, "predictor_hits": predictor_hits, "route_gap": route_gap}
     return rows, extra
 
 
@@ -275,27 +287,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--systems", type=int, default=20, help="number of random systems")
     parser.add_argument("--first-seed", type=int, default=0, help="seed of the first system (then +1, +2, ...)")
     parser.add_argument("--ml", action="store_true", help="add the prediction-error (ML) fit as a reference (slow)")
+    parser.add_argument("--measurement-noise-only", action="store_true",
+                        help="white measurement noise only (no process noise), the other reading of '10 dB output noise'")
     args = parser.parse_args(argv)
+    process_noise = 0.0 if args.measurement_noise_only else 0.3
     seeds = list(range(args.first_seed, args.first_seed + args.systems))
     print(f"N4SID pole accuracy: {len(seeds)} random systems (seeds {seeds[0]}..{seeds[-1]}), n=4, m=6, l=3, "
-          f"N={N_SAMPLES:,}, block rows {BLOCK_ROWS}, AR(1) inputs (pole 0.9), output SNR {SNR_DB:.0f} dB, "
+          f"N={N_SAMPLES:,}, block rows {BLOCK_ROWS}, AR(1) inputs (pole 0.9), output SNR {SNR_DB:.0f} dB "
+          f"({'measurement noise only' if process_noise == 0 else 'process and measurement noise'}), "
           "order 4 given, one BLAS thread")
-    rows, extra = run(seeds, ml=args.ml)
-    names = {"ours": "ours, n4sid (default)", "ours_moesp": "ours, weighting='moesp' (before)",
+    rows, extra = run(seeds, ml=args.ml, process_noise=process_noise)
+    names = {"ours": "ours, n4sid (default)", "ours_cva": "ours, weighting='cva' (before)",
+             "ours_moesp": "ours, weighting='moesp' (issue 16 start)",
              "plain": "plain LQ N4SID (textbook)", "sippy": "SIPPY 1.0.1 N4SID", "ml": "ML (prediction error)"}
     to_ml = f" {'to ML: median':>14s} {'worst':>7s}" if args.ml else ""
-    print(f"\n  {'':34s} {'median pole err':>16s} {'worst pole err':>15s} {'(seed)':>7s} {'time [s]':>9s}{to_ml}")
+    print(f"\n  {'':40s} {'median pole err':>16s} {'worst pole err':>15s} {'(seed)':>7s} {'time [s]':>9s}{to_ml}")
     for name, row in rows.items():
         errors = np.array(row["errors"])
         worst = int(np.argmax(errors))
         gap = (f" {np.median(row['to_ml']):14.4f} {np.max(row['to_ml']):7.4f}" if row["to_ml"] else "")
-        print(f"  {names[name]:34s} {np.median(errors):16.4f} {errors[worst]:15.4f} {seeds[worst]:7d} "
+        print(f"  {names[name]:40s} {np.median(errors):16.4f} {errors[worst]:15.4f} {seeds[worst]:7d} "
               f"{np.sum(row['seconds']):9.2f}{gap}")
     ratio = np.sum(rows["sippy"]["seconds"]) / np.sum(rows["ours"]["seconds"])
     print(f"  speed ratio SIPPY / ours: {ratio:.0f}x  (plain LQ / ours: "
           f"{np.sum(rows['plain']['seconds']) / np.sum(rows['ours']['seconds']):.0f}x)")
     print(f"  ours' order rule (no order given) picks 4 on {extra['order_hits']} of {len(seeds)} systems; its "
-          f"weighting='auto' chose CVA on {extra['cva_hits']}")
+          f"weighting='auto' chose the predictor route on {extra['predictor_hits']}")
     print(f"  largest pole difference, ours on the Gram route vs Householder: {extra['route_gap']:.1e}")
     failures = []
     ours, plain = np.median(rows["ours"]["errors"]), np.median(rows["plain"]["errors"])
