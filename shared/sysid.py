@@ -158,6 +158,9 @@ GRAM_COND_LIMIT = 1e7
 #: ``weighting="auto"`` uses the predictor route (step 5b) while the smallest eigenvalue of ``Y_f Pi_{Uf-perp} Y_f^T``
 #: is at least this share of its largest, i.e. while the outputs carry noise in every direction (step 4 of the notes).
 CVA_MIN_EIGENVALUE_RATIO = 1e-8
+#: ``weighting="auto"`` keeps the predictor route while ``|eig(A - K C)|^p``, the share of the state that its VARX of
+#: order ``p`` leaves out, stays below this, and uses CVA above (step 5b of the notes).
+PREDICTOR_MAX_TRUNCATION = 0.02
 #: Eigenvalue floor of the CVA weight's covariance, relative to its largest eigenvalue (step 4 of the notes).
 CVA_FLOOR = 1e-12
 #: Rows of H^T per chunk on the Householder route (about 32 MB at 2i(m+l) = 360).
@@ -496,8 +499,8 @@ def _sqrt_and_inverse_sqrt(ev: FloatArray, vec: FloatArray) -> tuple[FloatArray,
 
 
 def _predictor_a_c(gram: FloatArray, where: NDArray[np.intp], m: int, l: int, i: int,
-                   n: int) -> tuple[FloatArray, FloatArray]:
-    """``A, C`` by the predictor-based route (step 5 of the module notes) from the Hankel Gram matrix.
+                   n: int) -> tuple[FloatArray, FloatArray, float]:
+    """``A, C`` by the predictor-based route (step 5b of the module notes), and ``rho(Abar)^p``.
 
     ``gram`` is ``H H^T / j`` of the block Hankel matrix with ``2i`` block rows (block row ``r`` holds
     ``z_{t+r} = [u; y]_{t+r}``); row ``where[r*(m+l) + c]`` of it belongs to block row ``r``, channel ``c``.
@@ -514,6 +517,9 @@ def _predictor_a_c(gram: FloatArray, where: NDArray[np.intp], m: int, l: int, i:
        factor on the right;
     4. ``[C, D]`` by regressing ``y_t`` on ``[x_t, u_t]``, then ``A`` by regressing ``x_{t+1}`` (the same
        map applied to the past one sample later) on ``[x_t, u_t, e_t]``.
+
+    The third value returned is the spectral radius of ``Abar = A - K C`` (``K`` from the last
+    regression) to the power ``p``: the relative size of the term ``Abar^p x_{t-p}`` step 1 leaves out.
     """
     p_ch = m + l
     past = i + i // 4 if (i - i // 4) * l > n else i
@@ -572,8 +578,11 @@ def _predictor_a_c(gram: FloatArray, where: NDArray[np.intp], m: int, l: int, i:
     cd = solve(np.vstack([x_now, pick_u]), pick_y)
     c = cd[:, :n]
     innovation = pick_y - c @ x_now - cd[:, n:] @ pick_u
-    a = solve(np.vstack([x_now, pick_u, innovation]), x_next)[:, :n]
-    return a, c
+    abk = solve(np.vstack([x_now, pick_u, innovation]), x_next)
+    a = abk[:, :n]
+    # The VARX of step 1 leaves out Abar^p x_{t-p}: its size is the predictor's spectral radius to the p.
+    radius = float(np.abs(np.linalg.eigvals(a - abk[:, n + m :] @ c)).max())
+    return a, c, radius**past
 
 def _observability(a: FloatArray, c: FloatArray, i: int) -> FloatArray:
     """``Gamma_i = [C; CA; ...; CA^{i-1}]`` (eq. 10)."""
@@ -769,8 +778,10 @@ def n4sid(
         # Step 5b: A and C by the predictor-based route, from the Gram matrix in interleaved row order.
         where = np.empty_like(perm)
         where[perm] = np.arange(perm.size)
-        a, c = _predictor_a_c(lo @ lo.T if gram is None else gram, where, m, l, i, n)
-    else:
+        a, c, truncation = _predictor_a_c(lo @ lo.T if gram is None else gram, where, m, l, i, n)
+        if weighting == "auto" and not truncation < PREDICTOR_MAX_TRUNCATION:
+            used_weighting = "cva"  # a slow predictor: the VARX is biased, CVA is not (step 5b)
+    if used_weighting != "predictor":
         if used_weighting == "cva":
             w_sqrt, w_inv_sqrt = _sqrt_and_inverse_sqrt(ev, vec)
             u_w, s_w, _ = np.linalg.svd(w_inv_sqrt @ l32, full_matrices=False)

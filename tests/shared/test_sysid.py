@@ -103,12 +103,13 @@ def test_poles_within_1e_2(model: N4SIDResult) -> None:
     assert pole_error(TRUE_POLES, np.linalg.eigvals(model.A)) < 1e-2
 
 
-def _random_system(seed: int, draw: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _random_system(seed: int, draw: int = 0, process_noise: float = 0.3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """True poles, ``u`` and ``y`` of system ``seed`` of ``benchmarks/bench_sysid_accuracy.py``.
 
     Two real poles in [0.80, 0.99] and a complex pair of radius [0.80, 0.95] at [0.3, 1.2] rad, no two
     closer than 0.03, in a random orthogonal basis; the inputs and the noise of :class:`Experiment`.
     ``draw`` 0 is the benchmark's recording; other draws keep the system and redraw inputs and noise.
+    ``process_noise=0`` leaves white measurement noise only (the benchmark's ``--measurement-noise-only``).
     """
     rng = np.random.default_rng(seed)
     while True:
@@ -127,7 +128,7 @@ def _random_system(seed: int, draw: int = 0) -> tuple[np.ndarray, np.ndarray, np
         rng = np.random.default_rng([seed, draw])
     u = sps.lfilter([1.0], [1.0, -0.9], rng.standard_normal((N_SAMPLES, 6)), axis=0)
     y0 = simulate(a, b, c, d, u)
-    noise = simulate(a, np.zeros((4, 6)), c, np.zeros((3, 6)), u, 0.3 * rng.standard_normal((N_SAMPLES, 4)))
+    noise = simulate(a, np.zeros((4, 6)), c, np.zeros((3, 6)), u, process_noise * rng.standard_normal((N_SAMPLES, 4)))
     noise += rng.standard_normal((N_SAMPLES, 3))
     gain = np.sqrt(y0.var(axis=0).sum() / noise.var(axis=0).sum() / 10.0)
     return poles, u, y0 + gain * noise
@@ -158,6 +159,18 @@ def test_predictor_route_on_three_draws_of_a_third_random_system() -> None:
         assert result.weighting == "predictor"
         errors.append(pole_error(poles, np.linalg.eigvals(result.A)))
     assert max(errors) < 5e-3
+
+
+def test_automatic_weighting_falls_back_to_cva_on_a_slow_predictor() -> None:
+    # White measurement noise only: the Kalman gain is small, the predictor A - KC nearly as slow as A
+    # and the VARX of the predictor route biased (|eig|^25 = 0.047 on system 12).  Its poles were 0.025
+    # off here, CVA's 0.0066; the automatic choice sees the slow predictor and takes CVA.
+    poles, u, y = _random_system(12, process_noise=0.0)
+    result = n4sid(u, y, order=4)
+    assert result.weighting == "cva"
+    assert pole_error(poles, np.linalg.eigvals(result.A)) < 1e-2
+    forced = n4sid(u, y, order=4, weighting="predictor")
+    assert forced.weighting == "predictor"
 
 
 def test_automatic_weighting_keeps_w1_identity_on_deterministic_outputs(experiment: Experiment) -> None:
