@@ -12,7 +12,8 @@ issue's "10 dB output noise"),
 
 * ``ours``: :func:`shared.sysid.n4sid` as shipped (``weighting="auto"``, which is the predictor-based
   route on these noisy outputs: a VARX predictor removes the future inputs and outputs, canonical
-  variates give the states, ``A`` and ``C`` come from state regressions);
+  variates give the states, ``A`` and ``C`` come from state regressions; CVA when that predictor is
+  too slow for its VARX, as with measurement noise only);
 * ``ours, weighting='cva'``: the CVA-weighted ``Gamma_i`` with ``A`` from its shift invariance, the
   default before the predictor route;
 * ``ours, weighting='moesp'``: the same with ``W1 = I``, which is the model before issue 16 (its

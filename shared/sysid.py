@@ -121,7 +121,19 @@ and the paper's equation it carries out:
    against either; the worst systems stay near the maximum-likelihood fit's floor (step 4), and on
    some (seed 26) CVA is the better of the two.  Choosing between the two models by their
    prediction-error likelihood (about 40 ms more) did not help: 0.0029 / 0.0064 / 0.020 on seeds
-   20..59, unchanged.
+   20..59, unchanged.  The VARX leaves out ``Abar^p x_{t-p}``, so the route needs a fast predictor.
+   With white measurement noise only (no process noise) the Kalman gain is small and ``Abar`` nearly
+   as slow as ``A``: on the benchmark's 20 systems with that noise (``--measurement-noise-only``) the
+   predictor route's median / worst were 0.0040 / 0.038 against CVA's 0.0029 / 0.029 (seeds 20..59:
+   0.0043 / 0.018 against 0.0036 / 0.015).  So ``weighting="auto"`` computes the predictor's
+   ``rho(Abar)^p`` (``K`` from the last regression) and takes CVA when it is at least
+   ``PREDICTOR_MAX_TRUNCATION`` (0.02): with measurement noise only it was 0.025-0.24 on seeds 0..19
+   and CVA was chosen on all 60 systems; with the default noise it was below 0.02 on 53 of 60 and
+   the rule gave 0.0034 / 0.011 (seeds 0..19) and 0.0029 / 0.014 (seeds 20..59), as the predictor
+   route alone.  On the benchmark (same run): ours 0.0035 / 0.011, CVA 0.0042 / 0.034, the textbook
+   N4SID 0.0034 / 0.023, SIPPY 0.0045 / 0.057, at 88 times SIPPY's speed; with measurement noise
+   only, ours (= CVA) 0.0029 / 0.029, textbook 0.0039 / 0.056, SIPPY 0.0036 / 0.15, where the
+   maximum-likelihood fit of the worst system (seed 18) is itself 0.019 off.
 6. **B and D (eqs. 21-22).**  ``Gamma_i`` and ``Gamma_{i-1}`` are rebuilt from ``A, C`` (eq. 10).  The
    input terms ``H_12, H_22`` of eq. 20 are linear in ``[D; B]`` through the Toeplitz matrices ``H_i,
    H_{i-1}`` (eq. 11).  Rather than fitting ``H_12, H_22`` freely and solving eqs. 21-22 afterwards, the
