@@ -441,6 +441,7 @@ def _eq25_kernel_source(c: _KernelConstants, fast_limits: bool = True) -> str:
 
 def _eq25_kernel(c: _KernelConstants, kinematics: Kinematics, fast_limits: bool = True) -> Callable[..., list[float]]:
     """The compiled :func:`_eq25_kernel_source` of one controller, bound to its Pinocchio model."""
+    placement = kinematics.data.oMf[kinematics.frame_id]  # kept here: _z below is a view into it
     namespace: dict[str, object] = {
         "math": math,
         "_INF": math.inf,
@@ -449,8 +450,10 @@ def _eq25_kernel(c: _KernelConstants, kinematics: Kinematics, fast_limits: bool 
         "_data": kinematics.data,
         "_frame": kinematics.frame_id,
         "_lwa": pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
-        # A view into data.oMf[frame].translation: refreshed in place by every computeFrameJacobian.
-        "_z": kinematics.data.oMf[kinematics.frame_id].translation,
+        # A view into data.oMf[frame].translation, refreshed in place by every computeFrameJacobian;
+        # reading it costs a tenth of indexing data.oMf each step.
+        "_placement": placement,
+        "_z": placement.translation,
     }
     exec(compile(_eq25_kernel_source(c, fast_limits), f"<eq. (25) step, d={c.d}, n={c.n}>", "exec"), namespace)
     return namespace["_track"]  # type: ignore[return-value]
@@ -493,14 +496,6 @@ class ArmController:
         self._d = d = self.arm.n_task
         if self.kinematics.nq != n:
             raise ValueError(f"kinematics: expected a model of {n} joints for arm {self.arm.name}, got {self.kinematics.nq}")
-        self._pin_model = self.kinematics.model
-        self._pin_data = self.kinematics.data
-        self._frame_id = self.kinematics.frame_id
-        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        # A view into data.oMf[frame].translation: refreshed in place by every computeFrameJacobian,
-        # and reading it costs a tenth of indexing data.oMf each step.
-        self._placement = self._pin_data.oMf[self._frame_id]
-        self._z_view = self._placement.translation
         k1 = np.asarray(cfg.k1)
         k2 = np.asarray(cfg.k2)
         # Scalar gains (a multiple of I) allow the cheapest form of eq. (25), see _task_velocity.
