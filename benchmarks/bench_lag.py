@@ -13,8 +13,10 @@ with ``--long``, ``10-minute`` (Experiment I, one 600 s test).
 
 Conditions (``--conditions``): ``paper`` (``fit --targets causal --lead-ms 0``: the positions
 low-passed causally, about 106 ms late), ``default`` (what ``neurogaze fit`` does today), and
-``auto`` (``--lead-ms auto``).  Prints the mean over trials per kind and condition, the mean change
-of CC against ``paper`` per axis, and with ``--json`` every trial.
+``auto`` (``--lead-ms auto``).  Prints, per kind and condition, the mean over trials of CC and of
+the lag with the lag's standard error, the pooled lag (where the trials' mean correlation curve
+peaks: one trial's lag is noisy, its curve flat near the top), the mean change of CC against
+``paper`` per axis, and with ``--json`` every trial.
 
 Target (issue 16): lag at most 30 ms on every axis, CC no lower than the paper's targets' (within
 0.01).
@@ -38,7 +40,7 @@ from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from shared.metrics import axis_metrics, lag_ms  # noqa: E402
+from shared.metrics import axis_metrics, lag_curve, peak_lag_ms  # noqa: E402
 from shared.pipeline import PipelineConfig, PositionDecoder, fit_model  # noqa: E402
 from shared.study import record_500hz  # noqa: E402
 from shared.synthetic import SubjectConfig  # noqa: E402
@@ -80,26 +82,40 @@ def run(kinds: list[str], conditions: list[str], trials: int, progress=print) ->
                 fit_s = time.perf_counter() - t0
                 decoded = PositionDecoder(model).process(test.eeg)
                 cc = axis_metrics(test.positions, decoded)["cc"]
-                lag = lag_ms(test.positions, decoded)
+                lags, curve = lag_curve(test.positions, decoded)
+                lag = [peak_lag_ms(lags, curve[:, i]) for i in range(3)]
                 results.setdefault(kind, {}).setdefault(name, []).append(
-                    {"trial": trial, "cc": [cc[a] for a in AXES], "lag_ms": [lag[a] for a in AXES],
+                    {"trial": trial, "cc": [cc[a] for a in AXES], "lag_ms": lag, "lags": lags, "curve": curve,
                      "order": model.system.order, "fit_s": fit_s, "lead_ms": list(np.broadcast_to(model.config.lead_ms, 3))})
             progress(f"  {kind} trial {trial + 1}/{trials} done")
     return results
 
 
+def pooled_lag_ms(rows: list[dict]) -> list[float]:
+    """Per axis, the lag at which the trials' mean correlation curve peaks: one lag for the test
+    kind, far less noisy than one trial's (a 30 s trial's curve is flat near its top)."""
+    lags = rows[0]["lags"]
+    mean = np.mean([r["curve"] for r in rows], axis=0)
+    return [peak_lag_ms(lags, mean[:, i]) for i in range(3)]
+
+
 def table(results: dict) -> str:
-    lines = ["| test | targets | CC x / y / z (raw tracker) | lag x / y / z (ms) | CC change vs paper | fit (s) |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| test | targets | CC x / y / z (raw tracker) | lag x / y / z (ms): mean of trials | +- s.e. | "
+             "pooled lag (ms) | CC change vs paper | fit (s) |",
+             "|---|---|---|---|---|---|---|---|"]
     for kind, by_condition in results.items():
         paper = by_condition.get("paper")
         for name, rows in by_condition.items():
             cc = np.mean([r["cc"] for r in rows], axis=0)
-            lag = np.mean([r["lag_ms"] for r in rows], axis=0)
+            per_trial = np.array([r["lag_ms"] for r in rows])
+            lag = per_trial.mean(axis=0)
+            se = per_trial.std(axis=0, ddof=1) / np.sqrt(len(rows)) if len(rows) > 1 else np.full(3, np.nan)
+            pooled = pooled_lag_ms(rows)
             change = "" if paper is None or name == "paper" else " / ".join(
                 f"{v:+.3f}" for v in cc - np.mean([r["cc"] for r in paper], axis=0))
             lines.append(f"| {kind} | {name} | {' / '.join(f'{v:.3f}' for v in cc)} | "
-                         f"{' / '.join(f'{v:.0f}' for v in lag)} | {change} | {np.mean([r['fit_s'] for r in rows]):.1f} |")
+                         f"{' / '.join(f'{v:.0f}' for v in lag)} | {' / '.join(f'{v:.0f}' for v in se)} | "
+                         f"{' / '.join(f'{v:.0f}' for v in pooled)} | {change} | {np.mean([r['fit_s'] for r in rows]):.1f} |")
     return "\n".join(lines)
 
 
@@ -120,8 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Subject B, two 60 s calibrations, {args.trials} trial(s) each; mean over trials; against the raw tracker")
     print(table(results))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+        with open(args.json, "w") as f:  # the curves stay out: 451 x 3 numbers a trial
+            json.dump({k: {c: [{key: v for key, v in r.items() if key not in ("curve", "lags")} for r in rows] for c, rows in by.items()}
+                       for k, by in results.items()}, f, indent=1)
     return 0
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["rmse", "pearson_cc", "axis_metrics", "window_rmse", "lag_ms", "AXES"]
+__all__ = ["rmse", "pearson_cc", "axis_metrics", "window_rmse", "lag_ms", "lag_curve", "peak_lag_ms", "AXES"]
 
 AXES = ("x", "y", "z")
 
@@ -67,15 +67,15 @@ def window_rmse(actual_m: np.ndarray, decoded_m: np.ndarray, window_s: float = 6
     return out
 
 
-def lag_ms(reference_m: np.ndarray, decoded_m: np.ndarray, rate_hz: float = 500.0,
-           min_ms: float = -300.0, max_ms: float = 600.0) -> dict[str, float]:
-    """How far the decoded trajectory trails the reference, per axis, in milliseconds.
+def lag_curve(reference_m: np.ndarray, decoded_m: np.ndarray, rate_hz: float = 500.0,
+              min_ms: float = -300.0, max_ms: float = 600.0) -> tuple[np.ndarray, np.ndarray]:
+    """Pearson's correlation (eq. 27) of ``decoded[t + k]`` with ``reference[t]`` at every lag k.
 
-    The lag k (samples) maximises Pearson's correlation (eq. 27) of ``decoded[t + k]`` with
-    ``reference[t]`` over the samples where both exist, searched over ``min_ms`` .. ``max_ms``:
-    positive means the decoded path lags (it reproduces the reference k samples late).  The sums
-    of every overlap come from cumulative sums and one FFT cross-correlation per axis, so the
-    search costs about one FFT of the recording.  NaN for an axis where either is constant.
+    Returns the lags in milliseconds (every sample from ``min_ms`` to ``max_ms``) and the
+    correlations, shape (lags, 3), over the samples where both exist (-inf where either is constant
+    over that overlap).  The sums of every overlap come from cumulative sums and one FFT
+    cross-correlation per axis, so the curve costs about one FFT of the recording.  The mean of
+    several recordings' curves gives a pooled lag (:func:`lag_ms` of one recording is its argmax).
     """
     from scipy import signal
 
@@ -86,8 +86,8 @@ def lag_ms(reference_m: np.ndarray, decoded_m: np.ndarray, rate_hz: float = 500.
         raise ValueError(f"lag range {min_ms:g}..{max_ms:g} ms needs to contain 0 and be shorter than the {n} samples")
     lags = np.arange(lo, hi + 1)
     m = (n - np.abs(lags)).astype(np.float64)
-    out = {}
-    for i, ax in enumerate(AXES):
+    curve = np.empty((lags.size, a.shape[1]))
+    for i in range(a.shape[1]):
         x = a[:, i] - a[:, i].mean()  # centred once for precision; Pearson is shift-invariant
         y = d[:, i] - d[:, i].mean()
         full = signal.correlate(y, x, mode="full", method="fft")  # index n - 1 + k: sum_t y[t + k] x[t]
@@ -102,6 +102,24 @@ def lag_ms(reference_m: np.ndarray, decoded_m: np.ndarray, rate_hz: float = 500.
         cov = sxy - sx * sy / m
         var = (sx2 - sx * sx / m) * (sy2 - sy * sy / m)
         with np.errstate(invalid="ignore", divide="ignore"):
-            r = np.where(var > 0, cov / np.sqrt(np.where(var > 0, var, 1.0)), -np.inf)
-        out[ax] = float("nan") if not np.isfinite(r).any() else float(lags[int(np.argmax(r))] * 1000.0 / rate_hz)
-    return out
+            curve[:, i] = np.where(var > 0, cov / np.sqrt(np.where(var > 0, var, 1.0)), -np.inf)
+    return lags * 1000.0 / rate_hz, curve
+
+
+def lag_ms(reference_m: np.ndarray, decoded_m: np.ndarray, rate_hz: float = 500.0,
+           min_ms: float = -300.0, max_ms: float = 600.0) -> dict[str, float]:
+    """How far the decoded trajectory trails the reference, per axis, in milliseconds.
+
+    The lag k (samples) maximises Pearson's correlation (eq. 27) of ``decoded[t + k]`` with
+    ``reference[t]`` over the samples where both exist, searched over ``min_ms`` .. ``max_ms``
+    (:func:`lag_curve`): positive means the decoded path lags (it reproduces the reference k
+    samples late).  NaN for an axis where either is constant.
+    """
+    lags, curve = lag_curve(reference_m, decoded_m, rate_hz, min_ms, max_ms)
+    return {ax: peak_lag_ms(lags, curve[:, i]) for i, ax in enumerate(AXES)}
+
+
+def peak_lag_ms(lags_ms: np.ndarray, correlation: np.ndarray) -> float:
+    """The lag of a correlation curve's maximum (the first, if tied); NaN if it holds no finite value."""
+    r = np.asarray(correlation, dtype=np.float64)
+    return float("nan") if not np.isfinite(r).any() else float(lags_ms[int(np.argmax(r))])
