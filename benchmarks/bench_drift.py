@@ -10,7 +10,8 @@ against the raw tracker (what a user experiences), per minute and over the whole
    eq. (2) as the paper writes it (``cumulative``) and with the forgetting factor at several time
    constants (the default's choice);
 2. the same test with a drift check every 30 s (a known point fixated for about 1 s), decoded
-   without and with the anchors; and what the checks can see: the decoder's error over each check's
+   without and with the anchors (the drift state with its hold gain, the default, and with a bias
+   state only; ``--test-seeds`` repeats it on several test recordings); and what the checks can see: the decoder's error over each check's
    anchor samples, its s.d. within a check, the error's slow part (30 s centred mean) at the checks,
    and the worst minute once that slow part is removed by an oracle that knows the tracker (the
    ceiling of any bias correction);
@@ -37,7 +38,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared.anchors import anchor_samples, drift_check_anchors, plan_drift_checks  # noqa: E402
+from shared.anchors import AnchorNoise, anchor_samples, drift_check_anchors, plan_drift_checks  # noqa: E402
 from shared.metrics import pearson_cc, rmse, window_rmse  # noqa: E402
 from shared.pipeline import ModelRefused, PipelineConfig, PositionDecoder, fit_model  # noqa: E402
 from shared.study import record_500hz  # noqa: E402
@@ -109,6 +110,9 @@ def main() -> int:
     ap.add_argument("--taus", default="5,15,30,60", help="time constants of the exponential mean to compare")
     ap.add_argument("--check-every", type=float, default=30.0, help="drift check period, seconds (default 30)")
     ap.add_argument("--quick", action="store_true", help="skip parts 3 and 4")
+    ap.add_argument("--test-seeds", default="13",
+                    help="seeds of the long tests with drift checks (default 13); with several, a table per seed "
+                         "of the checks with the hold gain (the default) and with a bias state only")
     ap.add_argument("--default-tau", type=float, default=PipelineConfig().mean_time_constant_s,
                     help="the exponential mean's time constant to use as 'the default' in parts 2-4")
     args = ap.parse_args()
@@ -156,23 +160,49 @@ def main() -> int:
                 continue
             model = models[name]
             off = session_figures(PositionDecoder(model).process(test_dc.eeg), test_dc.positions)
-            dec = PositionDecoder(model)
-            on_path = dec.process(test_dc.eeg, anchors=A, anchor_sd=SD)
-            on = session_figures(on_path, test_dc.positions)
-            jump = np.abs(np.diff(on_path - PositionDecoder(model).process(test_dc.eeg), axis=0)).max() * 1000
             print(f"{name}:")
             print(f"   without anchors: whole {_fmt(off['whole'])}, worst minute {_fmt(off['per_min'].max(axis=0))}")
-            print(f"   with anchors:    whole {_fmt(on['whole'])}, worst minute {_fmt(on['per_min'].max(axis=0))}")
-            print(f"   with / without anchors, whole: {_fmt(on['whole'] / off['whole'])}")
-            print(f"   worst minute with anchors / first 2 min of the run without anchors: "
-                  f"{_fmt(on['per_min'].max(axis=0) / base['first2'])}")
-            print(f"   largest per-sample change of the drift correction: {jump:.3f} mm")
-            print("   per minute with anchors: " + "; ".join(_fmt(r) for r in on["per_min"]))
+            for label, noise in (("", AnchorNoise()), (" (bias state only)", AnchorNoise(gain_sd=0.0))):
+                dec = PositionDecoder(model, anchor_noise=noise)
+                on_path = dec.process(test_dc.eeg, anchors=A, anchor_sd=SD)
+                on = session_figures(on_path, test_dc.positions)
+                jump = np.abs(np.diff(on_path - PositionDecoder(model).process(test_dc.eeg), axis=0)).max() * 1000
+                print(f"   with anchors{label}: whole {_fmt(on['whole'])}, worst minute {_fmt(on['per_min'].max(axis=0))}")
+                print(f"   with / without anchors, whole: {_fmt(on['whole'] / off['whole'])}")
+                print(f"   worst minute with anchors / first 2 min of the run without anchors: "
+                      f"{_fmt(on['per_min'].max(axis=0) / base['first2'])}")
+                print(f"   largest per-sample change of the drift correction: {jump:.3f} mm; hold gain "
+                      f"{_fmt(dec.output.drift.g)}")
+                print("   per minute with anchors: " + "; ".join(_fmt(r) for r in on["per_min"]))
             diag = anchor_diagnosis(PositionDecoder(model).process(test_dc.eeg), test_dc.positions, A, base["first2"])
             print(f"   what a check sees (cm): error over its anchor samples RMS {_fmt(diag['check_error_rms'])}, "
                   f"s.d. within a check {_fmt(diag['within_check_sd'])}; the error's 30 s mean there "
                   f"{_fmt(diag['slow_part_rms'])}, the check's error less that {_fmt(diag['check_minus_slow_rms'])}")
             print(f"   worst minute with the error's 30 s mean removed (oracle) / first 2 min: {_fmt(diag['oracle_worst_ratio'])}")
+
+        seeds = [int(v) for v in args.test_seeds.split(",") if v.strip()]
+        if len(seeds) > 1:
+            print(f"\n== {minutes:g}-minute tests with a drift check every {args.check_every:g} s, default model, "
+                  f"per test seed: with / without anchors (whole), worst minute with / first 2 min without")
+            print(f"{'seed':<6}{'hold gain: with/without':>26}{'worst/first 2':>22}{'bias only: with/without':>26}{'worst/first 2':>22}")
+            rows = []
+            for seed in seeds:
+                rec = record_500hz(_subject(seed, "I", walk), seconds)
+                plain = session_figures(PositionDecoder(models[default_name]).process(rec.eeg), rec.positions)
+                checks = plan_drift_checks(seconds, args.check_every, seed=seed)
+                rec = record_500hz(_subject(seed, "I", walk, checks=checks), seconds)
+                A, SD = anchor_samples(drift_check_anchors(checks), rec.eeg.shape[0])
+                off = session_figures(PositionDecoder(models[default_name]).process(rec.eeg), rec.positions)
+                row = []
+                for noise in (AnchorNoise(), AnchorNoise(gain_sd=0.0)):
+                    on = session_figures(PositionDecoder(models[default_name], anchor_noise=noise).process(
+                        rec.eeg, anchors=A, anchor_sd=SD), rec.positions)
+                    row += [on["whole"] / off["whole"], on["per_min"].max(axis=0) / plain["first2"]]
+                rows.append(row)
+                print(f"{seed:<6}" + "".join(f"{_fmt(v):>26}" if i % 2 == 0 else f"{_fmt(v):>22}" for i, v in enumerate(row)))
+            rows = np.array(rows)
+            print(f"{'mean':<6}" + "".join(f"{_fmt(v):>26}" if i % 2 == 0 else f"{_fmt(v):>22}" for i, v in enumerate(rows.mean(axis=0))))
+            print(f"{'worst':<6}" + "".join(f"{_fmt(v):>26}" if i % 2 == 0 else f"{_fmt(v):>22}" for i, v in enumerate(rows.max(axis=0))))
 
     if not args.quick:
         print("\n== a model fitted on two 20 s calibrations (default settings)")

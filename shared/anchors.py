@@ -15,7 +15,7 @@ The noise model (:class:`AnchorNoise`), per axis and independent between axes::
 
     decoded_k = y_k + b_k                 y_k: the model's output (eq. 9, inverse of eq. 8), metres
     b_{k+1}   = b_k + w_k,   w_k ~ N(0, q),      q = walk^2 / f_s     (the drift state's process noise)
-    a_k       = y_k + b_k + e_k,  e_k ~ N(0, r_k),  r_k = (sd_k^2 + sd_y^2) * f_s * correlation_s
+    a_k - y_k = b_k + g (a_k - c) + e_k,  e_k ~ N(0, r_k),  r_k = (sd_k^2 + sd_y^2) * f_s * correlation_s
 
 ``sd_k`` is the anchor's own s.d. (how well the person fixates the point, the point's accuracy),
 ``sd_y`` the decoder's momentary error (its RMSE on the held-out calibration recording, from the
@@ -25,6 +25,17 @@ the number of samples in it.  That is also what keeps the path smooth: the gain 
 P / (P + r_k), a few thousandths for the defaults however long the drift went unobserved; and the
 correction never moves faster than ``max_speed_m_s`` (10 cm/s by default, a fifth of the hand's
 typical speed), so even an anchor far from the decoded position never makes the path jump.
+
+``g`` is the *hold gain* (the second state, a constant with prior N(0, gain_sd^2)): the share of
+a fixated point's distance from the centre of the calibrated workspace ``c`` (the model's min-max
+scaling midpoint) that the decoder's output falls short of.  A decoder fitted by least squares to
+moving targets reproduces a held point only part of the way, and drifts back toward the centre
+while the point is held (the mean removal forgets it, and the model's dynamics were fitted to
+movement): on the synthetic subject, by 30-80 % of the point's distance at a 1 s drift check.
+Without ``g`` a check far from the centre reads that shortfall as drift and shifts the whole path
+by it; with ``g`` the checks' spread around the centre separates the two.  Only ``b`` is added to
+the output; ``g`` explains the anchors.  A drift state made without a centre (no model) has no
+``g`` and is the one-state filter.
 """
 
 from __future__ import annotations
@@ -181,30 +192,40 @@ class AnchorNoise:
         one measurement.
     max_speed_m_s : float
         The fastest the correction may move the decoded path, metres per second per axis.
+    gain_sd : float
+        Prior s.d. of the hold gain g (a fraction of the fixated point's distance from the
+        workspace centre; prior mean 0).  0 turns the hold gain off (the one-state filter).
     """
 
     sd_m: float = 0.02
     walk_m_per_sqrt_s: float = 0.003
     correlation_s: float = 0.5
     max_speed_m_s: float = 0.1
+    gain_sd: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("sd_m", "walk_m_per_sqrt_s", "correlation_s", "max_speed_m_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"anchor noise {name} must be a positive number; got {v!r}")
+        v = self.gain_sd
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"anchor noise gain_sd must be a non-negative number; got {v!r}")
 
 
 class DriftState:
-    """Kalman filter of the output drift b (3,) from anchor measurements (module docstring).
+    """Kalman filter of the output drift b (3,) and the hold gain g (3,) from anchors (module docstring).
 
     ``step(y, a, sd)`` takes the model's output y (3,) in metres and, optionally, an anchor a (3,)
     with its s.d. (NaN or None: :attr:`AnchorNoise.sd_m`); it returns y + b.  ``process`` is the same
-    over a block (NaN rows of A: no anchor) and gives the same numbers.  ``reset`` forgets the drift.
+    over a block (NaN rows of A: no anchor) and gives the same numbers.  ``reset`` forgets the drift
+    and the gain.  ``centre`` (3,), metres, is the workspace centre c of the hold gain; without it
+    (or with ``gain_sd`` 0) there is no gain state.  The covariance per axis is held as its three
+    entries: ``P`` (of b), ``P_bg`` and ``P_gg``.
     """
 
     def __init__(self, noise: AnchorNoise = AnchorNoise(), *, output_sd_m: np.ndarray | float | None = None,
-                 rate_hz: float = 500.0, initial_sd_m: float = 0.05) -> None:
+                 rate_hz: float = 500.0, initial_sd_m: float = 0.05, centre: np.ndarray | None = None) -> None:
         self.noise = noise
         self.rate_hz = float(rate_hz)
         sd_y = np.full(3, DEFAULT_OUTPUT_SD_M) if output_sd_m is None else np.broadcast_to(
@@ -212,6 +233,12 @@ class DriftState:
         if not np.all(np.isfinite(sd_y)) or np.any(sd_y < 0):
             raise ValueError(f"decoder output s.d. must be finite and non-negative; got {sd_y}")
         self.output_sd_m = sd_y
+        if centre is not None:
+            centre = np.asarray(centre, dtype=np.float64)
+            if centre.shape != (3,) or not np.all(np.isfinite(centre)):
+                raise ValueError(f"drift state: the workspace centre must be 3 finite coordinates; got {centre}")
+        self.centre = centre
+        self.has_gain = centre is not None and noise.gain_sd > 0
         self.q = noise.walk_m_per_sqrt_s ** 2 / self.rate_hz
         self._inflate = self.rate_hz * noise.correlation_s
         self._max_step = noise.max_speed_m_s / self.rate_hz
@@ -221,7 +248,10 @@ class DriftState:
 
     def reset(self) -> None:
         self.b = np.zeros(3)
+        self.g = np.zeros(3)
         self.P = np.full(3, self.initial_var)
+        self.P_bg = np.zeros(3)
+        self.P_gg = np.full(3, self.noise.gain_sd ** 2 if self.has_gain else 0.0)
         self.anchors_fused = 0
 
     def _r(self, sd: float | None) -> np.ndarray:
@@ -236,9 +266,22 @@ class DriftState:
                 raise ValueError(f"anchor: got a position of shape {a.shape}; expected (3,)")
             if np.all(np.isfinite(a)):
                 r = self._r(sd)
-                K = self.P / (self.P + r)
-                self.b = self.b + np.clip(K * (a - y - self.b), -self._max_step, self._max_step)
-                self.P = (1.0 - K) * self.P
+                if self.has_gain:
+                    d = a - self.centre  # the measurement row is [1, d]
+                    ph_b = self.P + self.P_bg * d
+                    ph_g = self.P_bg + self.P_gg * d
+                    S = ph_b + ph_g * d + r
+                    k_b, k_g = ph_b / S, ph_g / S
+                    innovation = a - y - self.b - self.g * d
+                    self.b = self.b + np.clip(k_b * innovation, -self._max_step, self._max_step)
+                    self.g = self.g + k_g * innovation
+                    self.P = self.P - k_b * ph_b
+                    self.P_bg = self.P_bg - k_b * ph_g
+                    self.P_gg = self.P_gg - k_g * ph_g
+                else:
+                    K = self.P / (self.P + r)
+                    self.b = self.b + np.clip(K * (a - y - self.b), -self._max_step, self._max_step)
+                    self.P = (1.0 - K) * self.P
                 self.anchors_fused += 1
         out = y + self.b
         self.P = np.minimum(self.P + self.q, self.max_var)  # b_{k+1} = b_k + w_k
@@ -276,7 +319,8 @@ class DriftState:
     def advance(self, n: int) -> None:
         """Account for ``n`` samples without an anchor (the bias is held, its variance grows), as
         ``n`` steps would; a caller that adds the bias itself between anchors uses this."""
-        # n steps of P <- min(P + q, max) at once (equal to stepping up to rounding, ~1e-16 relative)
+        # n steps of P <- min(P + q, max) at once (equal to stepping up to rounding, ~1e-16 relative);
+        # the gain is a constant: its variance and covariance with b do not change
         self.P = np.minimum(self.P + n * self.q, self.max_var)
 
 

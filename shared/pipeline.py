@@ -297,8 +297,10 @@ def held_out_rmse_m(model: DecoderModel) -> np.ndarray | None:
 
 
 def drift_state_for(model: DecoderModel, noise: AnchorNoise | None = None) -> DriftState:
-    """The drift state of :mod:`shared.anchors` for ``model``: its decoder error is the held-out RMSE."""
-    return DriftState(noise or AnchorNoise(), output_sd_m=held_out_rmse_m(model))
+    """The drift state of :mod:`shared.anchors` for ``model``: its decoder error is the held-out RMSE,
+    the centre of its hold gain the midpoint of eq. (8)'s training range."""
+    centre = (model.scaler.minimum + model.scaler.maximum) / 2.0 if model.scaler.minimum.shape == (3,) else None
+    return DriftState(noise or AnchorNoise(), output_sd_m=held_out_rmse_m(model), centre=centre)
 
 
 class OutputDecoder:

@@ -84,6 +84,9 @@ def _anchor_arguments(p: argparse.ArgumentParser) -> None:
                    help="default s.d. of an anchor, metres (default 0.02; a file's sd_m column overrides it per row)")
     p.add_argument("--anchor-walk", type=float, default=None, metavar="M_PER_SQRT_S",
                    help="random walk of the drift state, metres per sqrt(s) (default 0.003)")
+    p.add_argument("--anchor-gain-sd", type=float, default=None, metavar="FRACTION",
+                   help="prior s.d. of the hold gain, the share of a held point's distance from the workspace centre "
+                        "the decoder falls short of (default 0.5; 0: no hold gain, a bias state only)")
 
 
 def _anchor_noise(args: argparse.Namespace):
@@ -94,10 +97,13 @@ def _anchor_noise(args: argparse.Namespace):
         kw["sd_m"] = args.anchor_sd
     if args.anchor_walk is not None:
         kw["walk_m_per_sqrt_s"] = args.anchor_walk
+    if args.anchor_gain_sd is not None:
+        kw["gain_sd"] = args.anchor_gain_sd
     try:
         return AnchorNoise(**kw)
     except ValueError as exc:
-        raise UserError(str(exc).replace("anchor noise sd_m", "--anchor-sd").replace("anchor noise walk_m_per_sqrt_s", "--anchor-walk")) from None
+        raise UserError(str(exc).replace("anchor noise sd_m", "--anchor-sd").replace("anchor noise walk_m_per_sqrt_s", "--anchor-walk")
+                        .replace("anchor noise gain_sd", "--anchor-gain-sd")) from None
 
 
 def _load_anchors(path: str | None):

@@ -226,11 +226,20 @@ def test_evaluate_and_decode_fuse_anchors_and_score_per_window(files, tmp_path):
     for i in (1, 2):
         assert np.abs(fused.xyz[end, i] - at[:, i]).mean() <= np.abs(unfused.xyz[end, i] - at[:, i]).mean() + 1e-4
     shift = fused.xyz - unfused.xyz
-    assert np.all(shift[:2000] == 0) and shift[-1, 0] > 0.05  # nothing before the dwell; kept after it
+    assert np.all(shift[:2000] == 0) and shift[-1, 0] > 0.01  # nothing before the dwell; kept after it
     assert np.abs(np.diff(shift, axis=0)).max() <= 0.1 / 500 + 1e-12  # no jump: at most 10 cm/s
+    # One dwell cannot tell drift from the hold gain, so the default keeps part of the 30 cm as drift;
+    # a bias state alone (--anchor-gain-sd 0) reads all of it as drift.
+    bias_csv = tmp_path / "bias.csv"
+    r = run("decode", "--model", model, "--eeg", c[0], "--out", bias_csv, "--anchors", path, "--anchor-gain-sd", "0")
+    assert r.returncode == 0, r.stderr
+    bias_only = read_positions(bias_csv).xyz - unfused.xyz
+    assert bias_only[-1, 0] > 0.05 and bias_only[-1, 0] > shift[-1, 0] + 0.01
     bad = tmp_path / "bad.csv"
     bad.write_text("t,x,y,z\n1,0,0\n")
     _assert_one_line_error(run("decode", "--model", model, "--eeg", c[0], "--out", fused_csv, "--anchors", bad),
                            "bad.csv", "3 fields")
+    _assert_one_line_error(run("decode", "--model", model, "--eeg", c[0], "--out", fused_csv, "--anchors", path,
+                               "--anchor-gain-sd", "-1"), "--anchor-gain-sd", "non-negative")
     _assert_one_line_error(run("evaluate", "--model", model, "--eeg", c[0], "--positions", c[1], "--window", "-1"),
                            "--window")

@@ -109,7 +109,9 @@ def test_fusion_equals_the_drift_state_stepping_every_sample(model):
         want[row] = ref.step(ref_dec.inverse(y), a)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     dec.drift.advance(first + n - dec.next_k)  # the variance's growth since the last anchor, due at the next one
-    np.testing.assert_allclose(dec.drift.P, ref.P, rtol=1e-12)
+    assert dec.drift.has_gain and ref.has_gain  # a model's drift state has the hold gain
+    for name in ("P", "P_bg", "P_gg", "g", "b"):
+        np.testing.assert_allclose(getattr(dec.drift, name), getattr(ref, name), rtol=1e-12, atol=1e-15)
     assert dec.drift.anchors_fused == ref.anchors_fused == 500 + 600
 
 

@@ -98,17 +98,50 @@ def test_drift_state_learns_the_bias_from_dwells_keeps_it_and_never_jumps():
                                atol=1e-12)  # persists unchanged between anchors
 
 
+def test_the_hold_gain_tells_a_decoder_that_falls_short_of_held_points_from_drift():
+    # A decoder that reproduces a held point only 60 % of its way from the workspace centre, plus a
+    # 4 cm drift: 30 checks spread over the workspace.  The one-state filter reads the shortfall as
+    # drift; the hold gain separates the two, and the path between checks gets the drift only.
+    centre = np.array([0.36, 0.04, -0.08])
+    checks = plan_drift_checks(900.0, 30.0, seed=4)
+    n = 900 * 500
+    truth = np.tile(centre, (n, 1))
+    for c in checks:
+        k0, k1 = int(c.dwell_from_s * 500), int(c.dwell_to_s * 500)
+        truth[k0:k1] = c.point
+    drift = np.array([0.04, -0.03, 0.02])
+    rng = np.random.default_rng(5)
+    decoded = centre + 0.6 * (truth - centre) + drift + rng.standard_normal((n, 3)) * 0.01
+    A, SD = anchor_samples(drift_check_anchors(checks), n)
+    one = DriftState(output_sd_m=0.03)
+    two = DriftState(output_sd_m=0.03, centre=centre)
+    assert not one.has_gain and two.has_gain
+    assert not DriftState(AnchorNoise(gain_sd=0.0), centre=centre).has_gain
+    out_one, out_two = one.process(decoded, A, SD), two.process(decoded, A, SD)
+    np.testing.assert_allclose(two.b, -drift, atol=0.01)
+    np.testing.assert_allclose(two.g, 0.4, atol=0.1)
+    between = ~np.isfinite(A[:, 0]) & np.all(truth == centre, axis=1)
+    bias_one = np.abs((out_one[between][-50_000:] - truth[between][-50_000:]).mean(axis=0))
+    bias_two = np.abs((out_two[between][-50_000:] - truth[between][-50_000:]).mean(axis=0))
+    assert np.all(bias_two < 0.005) and np.all(bias_one > 0.005), (bias_one, bias_two)
+    with pytest.raises(ValueError, match="gain_sd"):
+        AnchorNoise(gain_sd=-0.1)
+    with pytest.raises(ValueError, match="centre"):
+        DriftState(centre=[0.0, np.nan, 0.0])
+
+
 def test_drift_state_streams_as_batch():
     truth, decoded, _ = _truth_and_decoded(n=20_000, seed=2)
     A, SD = anchor_samples(drift_check_anchors(plan_drift_checks(40.0, 10.0, seed=3)), truth.shape[0])
     A[np.isfinite(A[:, 0])] = truth[np.isfinite(A[:, 0])]
     SD[5000:5100] = 0.01
-    batch = DriftState(output_sd_m=[0.02, 0.03, 0.04]).process(decoded, A, SD)
-    s = DriftState(output_sd_m=[0.02, 0.03, 0.04])
-    parts = [s.process(decoded[:7000], A[:7000], SD[:7000])]
-    parts += [s.step(decoded[k], A[k], SD[k])[None, :] for k in range(7000, 9000)]
-    parts.append(s.process(decoded[9000:], A[9000:], SD[9000:]))
-    np.testing.assert_allclose(np.vstack(parts), batch, rtol=0, atol=1e-12)
+    for centre in (None, [0.3, 0.0, -0.1]):
+        batch = DriftState(output_sd_m=[0.02, 0.03, 0.04], centre=centre).process(decoded, A, SD)
+        s = DriftState(output_sd_m=[0.02, 0.03, 0.04], centre=centre)
+        parts = [s.process(decoded[:7000], A[:7000], SD[:7000])]
+        parts += [s.step(decoded[k], A[k], SD[k])[None, :] for k in range(7000, 9000)]
+        parts.append(s.process(decoded[9000:], A[9000:], SD[9000:]))
+        np.testing.assert_allclose(np.vstack(parts), batch, rtol=0, atol=1e-12)
 
 
 def test_a_precise_anchor_weighs_more_and_bad_settings_are_refused():
