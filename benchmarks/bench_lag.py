@@ -13,7 +13,8 @@ with ``--long``, ``10-minute`` (Experiment I, one 600 s test).
 
 Conditions (``--conditions``): ``paper`` (``fit --targets causal --lead-ms 0``: the positions
 low-passed causally, about 106 ms late), ``default`` (what ``neurogaze fit`` does today), and
-``auto`` (``--lead-ms auto``).  Prints, per kind and condition, the mean over trials of CC and of
+``auto`` (``--lead-ms auto``) and ``eq2`` (the default with ``--mean-removal cumulative``:
+what the forgetting mean of issue 15 costs on 30 s tests).  Prints, per kind and condition, the mean over trials of CC and of
 the lag with the lag's standard error, the pooled lag (where the trials' mean correlation curve
 peaks: one trial's lag is noisy, its curve flat near the top), the mean change of CC against
 ``paper`` per axis, and with ``--json`` every trial.
@@ -57,6 +58,7 @@ CONDITIONS = {
     "paper": dict(targets="causal", lead="fixed", lead_ms=0.0),
     "default": {},
     "auto": dict(lead="auto"),
+    "eq2": dict(mean_removal="cumulative"),  # issue 15's question: the default with eq. (2)'s mean
 }
 AXES = ("x", "y", "z")
 
@@ -119,6 +121,20 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def paired_cc(results: dict) -> str:
+    """Per kind, each condition's CC minus the first condition's on the same trials: mean +- s.e."""
+    lines = []
+    for kind, by_condition in results.items():
+        names = list(by_condition)
+        base = np.array([r["cc"] for r in by_condition[names[0]]])
+        for name in names[1:]:
+            diff = np.array([r["cc"] for r in by_condition[name]]) - base
+            se = diff.std(axis=0, ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else np.full(3, np.nan)
+            lines.append(f"{kind}: CC of {name} - {names[0]}, paired over {len(diff)} trials: "
+                         + " / ".join(f"{m:+.3f} +- {e:.3f}" for m, e in zip(diff.mean(axis=0), se)))
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--trials", type=int, default=8)
@@ -135,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     results = run(kinds, conditions, args.trials, progress=lambda s: print(s, file=sys.stderr, flush=True))
     print(f"Subject B, two 60 s calibrations, {args.trials} trial(s) each; mean over trials; against the raw tracker")
     print(table(results))
+    if len(conditions) > 1:
+        print(paired_cc(results))
     if args.json:
         with open(args.json, "w") as f:  # the curves stay out: 451 x 3 numbers a trial
             json.dump({k: {c: [{key: v for key, v in r.items() if key not in ("curve", "lags")} for r in rows] for c, rows in by.items()}
