@@ -7,6 +7,7 @@ tracker as measured, on the 500 Hz clock: what a user feels) with Pearson's CC p
 the decoded path is late).  Every condition decodes the same recordings in the same run.
 
 Test kinds (``--kinds``): ``reaching`` (Experiment I, 30 s), ``pick-and-place`` (Experiment II, 30 s),
+``stops`` (Experiment I*, reaching with stops of up to 2 s, 30 s),
 ``month-2`` (Experiment I two months later, the cap put on again, no retraining), ``real-background``
 (Experiment I with real human EEG as the background, :mod:`shared.synthetic.real_background`) and,
 with ``--long``, ``10-minute`` (Experiment I, one 600 s test).
@@ -50,6 +51,7 @@ KINDS = {
     # kind: (experiment, test month, real background, test seconds)
     "reaching": ("I", 0.0, False, 30.0),
     "pick-and-place": ("II", 0.0, False, 30.0),
+    "stops": ("I*", 0.0, False, 30.0),
     "month-2": ("I", 2.0, False, 30.0),
     "real-background": ("I", 0.0, True, 30.0),
     "10-minute": ("I", 0.0, False, 600.0),
