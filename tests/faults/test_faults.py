@@ -294,7 +294,8 @@ def test_each_service_killed_and_restarted_mid_session(lab, tmp_path):
             resumed = await_window(wr, "robot/joint_state", lambda w: w["n"] > 0, started, 60)
         else:
             resumed = await_window(wr, "robot/command", tracking, started, 60)
-        assert resumed is not None, f"the chain did not resume after restarting the {name}"
+        assert resumed is not None, (f"the chain did not resume after restarting the {name}\n--- {name}:\n{proc.tail()}"
+                                     f"\n--- session:\n{sess.tail()}\n--- decoder:\n{lab.procs['decoder'].tail()}")
         results[name] = (started - killed, up - started, resumed - killed)
     code, result = session_result(sess)
     assert code == 0 and result is not None, sess.tail()
