@@ -189,7 +189,9 @@ class AnchorNoise:
         electrode drift causes may wander.
     correlation_s : float
         How long the decoder's own error stays correlated; the samples of one such interval count as
-        one measurement.
+        one measurement.  1 s: on the synthetic subject the error's integral correlation time is
+        0.8-2.8 s per axis, so a drift check of 0.7 s of anchors is one measurement, not more (0.5 s,
+        the setting before, counted it as 1.4 and made the checks cost x 2-4 % of RMSE).
     max_speed_m_s : float
         The fastest the correction may move the decoded path, metres per second per axis.
     gain_sd : float
@@ -199,7 +201,7 @@ class AnchorNoise:
 
     sd_m: float = 0.02
     walk_m_per_sqrt_s: float = 0.003
-    correlation_s: float = 0.5
+    correlation_s: float = 1.0
     max_speed_m_s: float = 0.1
     gain_sd: float = 0.5
 
