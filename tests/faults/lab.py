@@ -183,9 +183,13 @@ class Lab:
     def run_in(self, host: str, label: str, args: list[str], *, env: dict[str, str] | None = None) -> Proc:
         """Start ``python ARGS`` in ``host``'s namespace as ``label``."""
         cmd = ["ip", "netns", "exec", self.ns[host], sys.executable, *args]
+        old = self.procs.get(label)
+        if old is not None and old.popen.poll() is None:
+            # Still running (a test failed before stopping it): replaced in ``procs`` it would
+            # outlive the lab and its namespaces, so it is stopped first.
+            old.stop(signal.SIGKILL, timeout=10)
         n = len(self.exits.setdefault(label, []))
         proc = Proc(label, cmd, env or self.env(host), self.tmp / f"{label}.{n}.log")
-        old = self.procs.get(label)
         if old is not None and old.popen.poll() is not None:
             self.exits[label].append(old.popen.returncode)
         self.procs[label] = proc
