@@ -268,22 +268,19 @@ class DriftState:
                 raise ValueError(f"anchor: got a position of shape {a.shape}; expected (3,)")
             if np.all(np.isfinite(a)):
                 r = self._r(sd)
-                if self.has_gain:
-                    d = a - self.centre  # the measurement row is [1, d]
-                    ph_b = self.P + self.P_bg * d
-                    ph_g = self.P_bg + self.P_gg * d
-                    S = ph_b + ph_g * d + r
-                    k_b, k_g = ph_b / S, ph_g / S
-                    innovation = a - y - self.b - self.g * d
-                    self.b = self.b + np.clip(k_b * innovation, -self._max_step, self._max_step)
-                    self.g = self.g + k_g * innovation
-                    self.P = self.P - k_b * ph_b
-                    self.P_bg = self.P_bg - k_b * ph_g
-                    self.P_gg = self.P_gg - k_g * ph_g
-                else:
-                    K = self.P / (self.P + r)
-                    self.b = self.b + np.clip(K * (a - y - self.b), -self._max_step, self._max_step)
-                    self.P = (1.0 - K) * self.P
+                # the measurement row is [1, d]; without a gain state d = 0 and P_bg = P_gg = 0,
+                # which is the one-state filter
+                d = a - self.centre if self.has_gain else np.zeros(3)
+                ph_b = self.P + self.P_bg * d
+                ph_g = self.P_bg + self.P_gg * d
+                S = ph_b + ph_g * d + r
+                k_b, k_g = ph_b / S, ph_g / S
+                innovation = a - y - self.b - self.g * d
+                self.b = self.b + np.clip(k_b * innovation, -self._max_step, self._max_step)
+                self.g = self.g + k_g * innovation
+                self.P = self.P - k_b * ph_b
+                self.P_bg = self.P_bg - k_b * ph_g
+                self.P_gg = self.P_gg - k_g * ph_g
                 self.anchors_fused += 1
         out = y + self.b
         self.P = np.minimum(self.P + self.q, self.max_var)  # b_{k+1} = b_k + w_k
