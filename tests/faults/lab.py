@@ -126,8 +126,9 @@ class Lab:
     """Three hosts in namespaces, secured; see the module docstring."""
 
     def __init__(self, tmp: Path, *, extra_roles: dict[str, str] | None = None,
-                 grants: list[str] | None = None) -> None:
+                 grants: list[str] | None = None, speed: float = 1.0) -> None:
         self.tmp = tmp
+        self.speed = speed  # the acquisition's [acquisition] speed (1.0: real time); see LAB_SPEED
         self.net = Namespaces(ADDRESSES, "ng8")
         self.ns, self.ports = self.net.ns, self.net.ports
         self.mounts: list[Path] = []
@@ -203,6 +204,8 @@ class Lab:
     def start(self, service: str, *extra: str, env: dict[str, str] | None = None) -> Proc:
         """Start (or restart) ``service`` on its host with its role's certificate."""
         host = SERVICE_HOST[service]
+        if service == "acquisition" and self.speed != 1.0:
+            extra = ("--set", f"acquisition.speed={self.speed:g}", *extra)
         return self.run_in(host, service, ["-m", f"services.{service}", "--config", self.role_config(host),
                                            "--zenoh-config", self.zenoh_config(host, service), *extra], env=env)
 

@@ -10,6 +10,16 @@ took is printed per fault (``pytest -s`` shows it) and summed up in deploy/SECUR
 
 Fault lengths are held with :func:`hold`: a cable out for three seconds *is* the fault, not a wait
 standing in for an event; every consequence is awaited on the witnesses' lines or the processes' logs.
+
+The lab's acquisition runs at half speed (:data:`LAB_SPEED`; every other service at its own rate, the
+simulator's 500 Hz included).  Three hosts' processes on one machine carry about 17,000 messages a
+second at real time, the recorder's subscription to every stream nearly half of them, and that needs
+more than the two cores of the machines these tests run on: measured there, the lab used 190-195 %
+CPU, the EEG reached the compute host up to 12 s late while a session and a recorder ran, and the
+controller, dropping every position older than 0.25 s, sent only stops (so a test waiting for the arm
+to track failed on load, not on a fault).  At half speed the same lab kept the EEG under 40 ms late
+and the commands' targets under 70 ms old.  Session lengths below are stream seconds (samples / 500):
+each takes twice as long on the wall clock.
 """
 
 from __future__ import annotations
@@ -28,8 +38,8 @@ from tests.faults.lab import ROOT, Lab, Proc, lab_or_skip
 from tests.setting import unavailable
 
 EXTRA_ROLES = {"robot": "witness-robot", "compute": "witness-compute+slow-reader"}
-GRANTS = ["witness-robot=robot/command+robot/joint_state",
-          "witness-compute=eeg/raw+decoder/position+robot/joint_state", "slow-reader=eeg/raw"]
+GRANTS = ["witness-robot=robot/command+robot/joint_state", "witness-compute=eeg/raw", "slow-reader=eeg/raw"]
+LAB_SPEED = 0.5  # the acquisition's speed in the lab (see the module docstring)
 SERVICES = ("acquisition", "preprocessing", "decoder", "controller", "simulator")
 AT_REST = 0.01  # rad/s: the arm is still
 CAUGHT_UP_MS = 50.0  # a message this young on arrival: the backlog has drained
@@ -149,14 +159,14 @@ def check_accounting(acc: dict[str, dict[str, int]]) -> None:
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("faultlab")
-    lab = lab_or_skip(tmp, extra_roles=EXTRA_ROLES, grants=GRANTS)
+    lab = lab_or_skip(tmp, extra_roles=EXTRA_ROLES, grants=GRANTS, speed=LAB_SPEED)
     try:
         for host in ("amplifier", "compute", "robot"):
             lab.start_router(host)
         for name in SERVICES:
             lab.start(name)
         lab.start_witness("robot", "witness-robot", ["robot/command", "robot/joint_state"])
-        lab.start_witness("compute", "witness-compute", ["eeg/raw", "decoder/position", "robot/joint_state"])
+        lab.start_witness("compute", "witness-compute", ["eeg/raw"])  # what the tests read there: each stream costs CPU
         # A model fitted offline while the services start: later sessions skip their calibration.
         model = _offline_model(tmp)
         for label in [*SERVICES, "witness-robot", "witness-compute"]:
@@ -192,7 +202,7 @@ def test_cables_pulled_and_put_back(lab, tmp_path):
     rec = start_recorder(lab, lake)
     ready(rec)
     # --force: a 10 s calibration fails fit's acceptance rule; this test is about faults, not accuracy
-    sess = start_session(lab, "--calibration-seconds", "10", "--test-seconds", "12", "--timeout", "40", "--force")
+    sess = start_session(lab, "--calibration-seconds", "10", "--test-seconds", "8", "--timeout", "40", "--force")
     assert sess.wait_for_line(lambda l: "calibration recording 1/2" in l, 90), sess.tail()
 
     # --- the amplifier's cable, mid-calibration ---
