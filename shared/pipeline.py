@@ -579,7 +579,7 @@ def _axis_scores(actual_m: np.ndarray, decoded_m: np.ndarray) -> tuple[list[floa
 
 def cross_validate(Us: list[np.ndarray], Ys: list[np.ndarray], scaler: MinMaxScaler, config: PipelineConfig,
                    orders: list[int], references: list[np.ndarray] | None = None,
-                   dynamics: list[np.ndarray] | None = None) -> dict:
+                   dynamics: list[np.ndarray] | None = None, identify: Any = None) -> dict:
     """Each calibration recording decoded by a model identified on the others, for every candidate order.
 
     The features (channel selection, PCA) are those of the whole calibration, as the paper's channel
@@ -590,12 +590,14 @@ def cross_validate(Us: list[np.ndarray], Ys: list[np.ndarray], scaler: MinMaxSca
     measured against, the hand without the low-pass's phase lag (:func:`zero_phase_positions`),
     so ``lag_ms`` (:func:`shared.metrics.lag_ms`, positive: decoded late) is what a user would feel;
     ``hand_cc`` and ``hand_rmse_m`` score against them too.  ``dynamics`` (scaled; default ``Ys``):
-    the positions N4SID identifies A and C against (see :func:`fit_model`).
+    the positions N4SID identifies A and C against (see :func:`fit_model`); ``identify``: what runs
+    N4SID (default :func:`shared.sysid.n4sid`).
     Returns ``{"orders": {n: {"cc": [..], "rmse_m": [..], "lag_ms": [..], "folds": k}}, "recordings": R}``.
     """
     from shared.metrics import lag_ms
     from shared.sysid import n4sid, simulation_input_matrices
 
+    identify = n4sid if identify is None else identify
     refs = Ys if references is None else references
     out: dict[str, dict] = {}
     R = len(Us)
@@ -606,7 +608,7 @@ def cross_validate(Us: list[np.ndarray], Ys: list[np.ndarray], scaler: MinMaxSca
             Y_fit = [Y for k, Y in enumerate(Ys) if k != r]
             Y_dyn = [Y for k, Y in enumerate(dynamics if dynamics is not None else Ys) if k != r]
             try:
-                ident = n4sid(np.vstack(U_fit), np.vstack(Y_dyn), order=n, block_rows=config.block_rows)
+                ident = identify(np.vstack(U_fit), np.vstack(Y_dyn), order=n, block_rows=config.block_rows)
             except ValueError:
                 continue  # too short for this order on one recording: that candidate has no score
             B, D = ident.B, ident.D
@@ -671,6 +673,7 @@ def fit_model(
     *,
     provenance: dict[str, Any] | None = None,
     acceptance: AcceptanceRule | None = AcceptanceRule(),
+    identify: Any = None,
 ) -> DecoderModel:
     """Fit the paper's decoder from training recordings on the 500 Hz clock.
 
@@ -685,6 +688,9 @@ def fit_model(
 
     acceptance : AcceptanceRule or None
         The rule that refuses runaway models (None: accept any model, scores still computed).
+    identify : callable or None
+        What runs N4SID (default :func:`shared.sysid.n4sid`; ``lead="auto"`` passes an
+        :class:`IdentificationMemo`, so its passes identify each unchanged system once).
 
     Raises
     ------
@@ -697,6 +703,8 @@ def fit_model(
     if config.lead == "auto":
         return _fit_auto_lead(recordings, channels, config, provenance=provenance, acceptance=acceptance)
     from shared.sysid import n4sid  # the identification is the heavy import; keep it local
+
+    identify = n4sid if identify is None else identify
 
     t0 = time.perf_counter()
     if not recordings:
@@ -770,7 +778,7 @@ def fit_model(
     Y = np.vstack(Ys)
     cap = min(config.max_order, (config.block_rows - 1) * Y.shape[1])
     bounds = {} if config.order else {"max_order": cap, "min_order": min(config.min_order, cap)}
-    ident = n4sid(U, np.vstack(dynamics), order=config.order, block_rows=config.block_rows, **bounds)
+    ident = identify(U, np.vstack(dynamics), order=config.order, block_rows=config.block_rows, **bounds)
     B, D = ident.B, ident.D
     if config.focus == "simulation":
         from shared.sysid import simulation_input_matrices
@@ -786,7 +794,8 @@ def fit_model(
     cv = None
     if len(Us) >= 2:
         candidates = [system.order] if config.order else list(range(min(config.min_order, cap), cap + 1))
-        scores = cross_validate(Us, Ys, scaler, config, candidates, references=hands, dynamics=dynamics)
+        scores = cross_validate(Us, Ys, scaler, config, candidates, references=hands, dynamics=dynamics,
+                                identify=identify)
         chosen = scores["orders"].get(str(system.order))
         if chosen is not None:
             cv = {"order": system.order, "cc": chosen["cc"], "rmse_m": chosen["rmse_m"], "lag_ms": chosen["lag_ms"],
@@ -821,10 +830,12 @@ def _fit_auto_lead(recordings: list[tuple[np.ndarray, np.ndarray]], channels: li
     leads = np.zeros(3)
     passes = []
     model = None
+    memo = IdentificationMemo()
     for k in range(AUTO_LEAD_PASSES + 1):
         last = k == AUTO_LEAD_PASSES
         fixed = replace(config, lead="fixed", lead_ms=tuple(float(v) for v in leads))
-        model = fit_model(recordings, channels, fixed, provenance=provenance, acceptance=acceptance if last else None)
+        model = fit_model(recordings, channels, fixed, provenance=provenance, acceptance=acceptance if last else None,
+                          identify=memo)
         cv = model.provenance.get("cross_validation")
         lag = np.asarray(cv["lag_ms"], dtype=np.float64) if cv and "lag_ms" in cv else None
         passes.append({"lead_ms": leads.tolist(), "held_out_lag_ms": None if lag is None else lag.tolist()})
@@ -833,8 +844,44 @@ def _fit_auto_lead(recordings: list[tuple[np.ndarray, np.ndarray]], channels: li
         if not last:
             leads = np.clip(leads + lag, -AUTO_LEAD_LIMIT_MS, AUTO_LEAD_LIMIT_MS)
     assert model is not None
-    model.provenance["lead"] = {"rule": "auto", "passes": passes}
+    model.provenance["lead"] = {"rule": "auto", "passes": passes,
+                                "identifications": {"run": memo.runs, "reused": memo.reused}}
     return replace(model, config=replace(model.config, lead="auto"))
+
+
+class IdentificationMemo:
+    """:func:`shared.sysid.n4sid`, each result kept under a digest of its inputs and settings.
+
+    The lead moves only the targets that B and D are fitted to: N4SID's A and C come from the
+    features and the causal targets (:func:`fit_model`), so the passes of ``lead="auto"`` hand N4SID
+    the same arrays again unless the lead changed the channel selection or the positions' scaling.
+    Those calls return the kept result (the same object: callers must not modify it); any other
+    input is identified afresh.  ``runs`` and ``reused`` count the two.
+    """
+
+    def __init__(self) -> None:
+        self._results: dict[tuple, Any] = {}
+        self.runs = 0
+        self.reused = 0
+
+    @staticmethod
+    def _digest(a: np.ndarray) -> tuple:
+        import hashlib
+
+        arr = np.ascontiguousarray(a, dtype=np.float64)
+        return arr.shape, hashlib.blake2b(arr.tobytes(), digest_size=16).hexdigest()
+
+    def __call__(self, u: np.ndarray, y: np.ndarray, **settings: Any) -> Any:
+        from shared.sysid import n4sid
+
+        key = (self._digest(u), self._digest(y), tuple(sorted(settings.items())))
+        if key in self._results:
+            self.reused += 1
+            return self._results[key]
+        result = n4sid(u, y, **settings)
+        self.runs += 1
+        self._results[key] = result
+        return result
 
 
 #: Identifications after the first in ``lead="auto"`` (each adds the residual held-out lag).

@@ -7,7 +7,8 @@ from tests.recordings import make_recording
 from shared.dsp import EEG_RATE, Resampler, interpolate_positions
 from shared.metrics import pearson_cc
 from shared.model_file import ModelFileError, dumps_model, loads_model, model_to_dict, model_from_dict
-from shared.pipeline import FeatureExtractor, PipelineConfig, PositionDecoder, filter_positions, fit_model
+from shared.pipeline import (FeatureExtractor, IdentificationMemo, PipelineConfig, PositionDecoder, filter_positions,
+                             fit_model)
 
 
 def _on_500hz(seed, seconds=20.0):
@@ -208,6 +209,28 @@ def test_auto_lead_sets_a_lead_per_axis_from_the_held_out_lag():
     assert list(model.config.lead_ms) == passes[1]["lead_ms"]
     again = loads_model(dumps_model(model))
     assert (again.config.lead, again.config.lead_ms) == ("auto", model.config.lead_ms)
+    # The lead moved the targets of B and D only: the second pass handed N4SID the same features
+    # and causal targets, so each system it identified (the model's, one per order and fold) was reused.
+    ident = model.provenance["lead"]["identifications"]
+    assert ident["reused"] == ident["run"] > 0, ident
+
+
+def test_the_identification_memo_reuses_exactly_what_it_was_given_before():
+    from shared.sysid import n4sid
+
+    rng = np.random.default_rng(4)
+    u = rng.standard_normal((3000, 2))
+    y = np.column_stack([np.convolve(u[:, 0], [0.5, 0.3, 0.1])[:3000], u[:, 1]]) + 0.01 * rng.standard_normal((3000, 2))
+    memo = IdentificationMemo()
+    first = memo(u, y, order=2, block_rows=8)
+    assert memo(u.copy(), y.copy(), order=2, block_rows=8) is first  # equal arrays: the kept result
+    plain = n4sid(u, y, order=2, block_rows=8)
+    np.testing.assert_array_equal(first.A, plain.A)
+    other = y.copy()
+    other[0, 0] += 1e-12  # any change of an input is identified afresh
+    assert memo(u, other, order=2, block_rows=8) is not first
+    assert memo(u, y, order=3, block_rows=8) is not first  # and so is any other setting
+    assert (memo.runs, memo.reused) == (3, 1)
 
 
 def test_the_targets_and_lead_are_in_the_model_file(fitted):
