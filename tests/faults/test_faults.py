@@ -275,7 +275,9 @@ def test_each_service_killed_and_restarted_mid_session(lab, tmp_path):
     lake = tmp_path / "lake"
     rec = start_recorder(lab, lake)
     ready(rec)
-    test_s = 20  # the restarts need about 15 s; those that overrun the window still run (the chain streams on)
+    # Stream seconds (56 s on the wall clock at LAB_SPEED): the five restarts took 22-25 s here, and
+    # the last (the recorder, which opens a file only for a session in progress) must come inside it.
+    test_s = 28
     sess = start_session(lab, "--model", str(lab.model), "--test-seconds", str(test_s), "--timeout", "60")
     assert sess.wait_for_line(lambda l: "test phase" in l, 120), sess.tail()
     assert await_window(wr, "robot/command", tracking, time.time(), 30) is not None, wr.tail()
