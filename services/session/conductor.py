@@ -358,7 +358,7 @@ def run_session(svc: Any, opts: argparse.Namespace, *, wait_for: tuple[str, ...]
             try:
                 report["test"] = score_test(decoded, collectors["tracker"], model.config.position_filter)
             except ValueError as exc:  # e.g. the acquisition restarted past the window: nothing to score
-                raise SessionError(f"test phase: {exc} (was a service down for all of it?)") from None
+                raise SessionError(f"{exc} (was a service down for all of it?)") from None
             # The recorder files these metrics with the session; the catalog indexes them as an evaluation.
             # window_rmse_cm: eq. (26) per minute, indexed as window_evaluations; the index window lets a
             # report made from the file alone score exactly these samples.
