@@ -133,7 +133,7 @@ class Lab:
         self.ns, self.ports = self.net.ns, self.net.ports
         self.mounts: list[Path] = []
         self.procs: dict[str, Proc] = {}
-        self.exits: dict[str, list[int]] = {}
+        self.starts: dict[str, int] = {}  # processes started per label: numbers their logs
         self.extra_roles = extra_roles or {}
         self.grants = grants or []
         self.certs = tmp / "certs"
@@ -189,10 +189,9 @@ class Lab:
             # Still running (a test failed before stopping it): replaced in ``procs`` it would
             # outlive the lab and its namespaces, so it is stopped first.
             old.stop(signal.SIGKILL, timeout=10)
-        n = len(self.exits.setdefault(label, []))
+        n = self.starts.get(label, 0)
+        self.starts[label] = n + 1
         proc = Proc(label, cmd, env or self.env(host), self.tmp / f"{label}.{n}.log")
-        if old is not None and old.popen.poll() is not None:
-            self.exits[label].append(old.popen.returncode)
         self.procs[label] = proc
         return proc
 
@@ -219,10 +218,7 @@ class Lab:
 
     def kill(self, label: str) -> int:
         """SIGKILL ``label`` and reap it; returns its exit code."""
-        proc = self.procs[label]
-        code = proc.stop(signal.SIGKILL)
-        self.exits.setdefault(label, []).append(code)
-        return code
+        return self.procs[label].stop(signal.SIGKILL)
 
     # --- faults ------------------------------------------------------------------------------------
 
