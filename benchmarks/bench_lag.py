@@ -13,8 +13,10 @@ Test kinds (``--kinds``): ``reaching`` (Experiment I, 30 s), ``pick-and-place`` 
 with ``--long``, ``10-minute`` (Experiment I, one 600 s test).
 
 Conditions (``--conditions``): ``paper`` (``fit --targets causal --lead-ms 0``: the positions
-low-passed causally, about 106 ms late), ``default`` (what ``neurogaze fit`` does today), and
-``auto`` (``--lead-ms auto``) and ``eq2`` (the default with ``--mean-removal cumulative``:
+low-passed causally, about 106 ms late), ``default`` (what ``neurogaze fit`` does today: the
+zero-phase targets with ``--lead-ms auto``), ``zero-phase`` (``--lead-ms 0``: the zero-phase targets
+unled, the default until stop 20), ``auto`` (``--lead-ms auto``, the default's own lead rule spelt
+out) and ``eq2`` (the default with ``--mean-removal cumulative``:
 what the forgetting mean of issue 15 costs on 30 s tests).  Prints, per kind and condition, the mean over trials of CC and of
 the lag with the lag's standard error, the pooled lag (where the trials' mean correlation curve
 peaks: one trial's lag is noisy, its curve flat near the top), the mean change of CC against
@@ -59,6 +61,7 @@ KINDS = {
 CONDITIONS = {
     "paper": dict(targets="causal", lead="fixed", lead_ms=0.0),
     "default": {},
+    "zero-phase": dict(targets="zero-phase", lead="fixed", lead_ms=0.0),  # the default before stop 20
     "auto": dict(lead="auto"),
     "eq2": dict(mean_removal="cumulative"),  # issue 15's question: the default with eq. (2)'s mean
 }

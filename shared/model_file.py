@@ -96,7 +96,7 @@ def model_to_dict(model: DecoderModel) -> dict[str, Any]:
 
 def _lead(value: Any) -> float | tuple[float, ...]:
     """``config.lead_ms``: one number for every axis, or one per axis (``lead="auto"`` writes three)."""
-    return tuple(float(v) for v in value) if isinstance(value, list) else float(value)
+    return tuple(float(v) for v in value) if isinstance(value, (list, tuple)) else float(value)
 
 
 def _matrix(d: dict[str, Any], key: str, shape: tuple[int, int]) -> np.ndarray:

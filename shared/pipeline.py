@@ -150,7 +150,7 @@ class PipelineConfig:
     mean_removal: str = "exponential"
     mean_time_constant_s: float = 5.0
     targets: str = "zero-phase"
-    lead: str = "fixed"
+    lead: str = "auto"
     lead_ms: float | tuple[float, float, float] = 0.0
 
     def __post_init__(self) -> None:

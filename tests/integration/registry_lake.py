@@ -26,7 +26,10 @@ __all__ = ["T0", "DAY_NS", "WEAK", "make_lake", "fit_on", "add_session"]
 
 T0 = 1_767_225_600 * 10**9  # 2026-01-01 UTC
 DAY_NS = 86_400 * 10**9
-WEAK = {"variance": 0.3}
+#: A deliberately weak fit (one principal component), unled: the trainer tests need its candidate
+#: scored (and found worse), and on these 20 s calibrations the default lead (``--lead-ms auto``)
+#: takes its held-out CC on y to 0.19, under the acceptance rule's floor of 0.2.
+WEAK = {"variance": 0.3, "lead": "fixed"}
 
 
 def add_session(lake: Lake, session_id: str, subject: str = "B", *, month: float = 0.0, seed: int = 11,

@@ -153,10 +153,11 @@ def test_drift_triggers_a_job_whose_better_candidate_is_promoted_and_announced(p
     announced = Announcements(session, site)
     ended = finished_jobs(session, site)
     wait_for_services(session, site, ["catalog"], 20)
-    # The paper's causal targets: on this lake's two 20 s calibrations B's zero-phase candidate fails the
-    # acceptance rule, which this test is not about.
+    # The paper's causal targets, unled: on this lake's two 20 s calibrations B's zero-phase candidate fails
+    # the acceptance rule, which this test is not about; and a led one decodes ahead of the low-passed
+    # reference the trainer scores against, so its CC there may stay under the drift threshold.
     trainer = start_trainer(procs, lake, site, endpoint, "trainer-a", "--subject", "B", "--set", "trainer.drift_cc=0.7",
-                            "--set", 'trainer.hyperparameters={"targets": "causal"}')
+                            "--set", 'trainer.hyperparameters={"targets": "causal", "lead": "fixed"}')
     job = ended.get(timeout=120)
     assert job["state"] == "done" and job["trigger_kind"] == "drift" and job["trainer"] == "trainer-a", job
     assert job["outcome"] == "promoted", job

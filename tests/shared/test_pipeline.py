@@ -145,10 +145,10 @@ def test_simulation_focus_does_not_worsen_open_loop_fit_on_training_data():
     a, b = _on_500hz(1), _on_500hz(2)
     # The paper's targets for both: the prediction focus identifies everything against the targets,
     # the simulation focus only B and D (A and C always come from the causal ones).
-    sim = fit_model([(a[0], a[1]), (b[0], b[1])], a[2], PipelineConfig(targets="causal"), acceptance=None)
+    sim = fit_model([(a[0], a[1]), (b[0], b[1])], a[2], PipelineConfig(targets="causal", lead="fixed"), acceptance=None)
     # N4SID's own B, D make a predictor, not an open-loop decoder: the acceptance rule may refuse it
     model = fit_model([(a[0], a[1]), (b[0], b[1])], a[2],
-                      PipelineConfig(targets="causal", focus="prediction", order=sim.system.order), acceptance=None)
+                      PipelineConfig(targets="causal", lead="fixed", focus="prediction", order=sim.system.order), acceptance=None)
     np.testing.assert_array_equal(sim.system.A, model.system.A)  # A and C are N4SID's either way
     err = lambda m: np.mean([(PositionDecoder(m).process(x)[1000:] - filter_positions(z)[1000:]) ** 2
                               for x, z in ((a[0], a[1]), (b[0], b[1]))])
@@ -191,8 +191,8 @@ def test_zero_phase_targets_cancel_part_of_the_lag_on_held_out_data():
     the decoded path trail the hand less than the paper's targets do, on held-out data."""
     a, b = _on_500hz(1), _on_500hz(2)
     recs = [(a[0], a[1]), (b[0], b[1])]
-    paper = fit_model(recs, a[2], PipelineConfig(targets="causal"), acceptance=None)
-    ours = fit_model(recs, a[2], PipelineConfig(), acceptance=None)
+    paper = fit_model(recs, a[2], PipelineConfig(targets="causal", lead="fixed"), acceptance=None)
+    ours = fit_model(recs, a[2], PipelineConfig(lead="fixed"), acceptance=None)
     assert ours.config.targets == "zero-phase"
     late = lambda m: np.mean(m.provenance["cross_validation"]["lag_ms"])  # noqa: E731
     # (this generator's signals follow the target at once: the lag left is the EEG low-pass's own)
@@ -236,7 +236,7 @@ def test_the_identification_memo_reuses_exactly_what_it_was_given_before():
 def test_the_targets_and_lead_are_in_the_model_file(fitted):
     model, _ = fitted
     a, b = _on_500hz(1), _on_500hz(2)
-    led = fit_model([(a[0], a[1]), (b[0], b[1])], a[2], PipelineConfig(targets="zero-phase", lead_ms=40.0),
+    led = fit_model([(a[0], a[1]), (b[0], b[1])], a[2], PipelineConfig(targets="zero-phase", lead="fixed", lead_ms=40.0),
                     acceptance=None)
     again = loads_model(dumps_model(led))
     assert (again.config.targets, again.config.lead_ms) == ("zero-phase", 40.0)
