@@ -127,11 +127,13 @@ class PipelineConfig:
     is offline; the decoder stays causal); ``"causal"`` is the paper's, run forward only, which is
     about 106 ms late, so a model fitted to it decodes a delayed hand.  Either way N4SID identifies
     the dynamics (A, C) against the causal targets and, with the simulation focus, B and D are fitted
-    to ``targets`` (see :func:`fit_model`).  ``lead_ms`` leads them further, one value or one per
-    axis (negative: a delay); ``lead="auto"`` sets it per axis from the held-out lag
-    (:func:`_fit_auto_lead`).  Measured (``benchmarks/bench_lag.py``, README "Lag"): the paper's
-    targets decode 60-100 ms late against the raw tracker, the zero-phase ones within about 10 ms
-    on Experiment I, at the same CC.
+    to ``targets`` (see :func:`fit_model`).  ``lead="auto"`` (default) leads them per axis by the
+    lag the model shows on the held-out calibration recording (:func:`_fit_auto_lead`);
+    ``lead="fixed"`` leads them by ``lead_ms``, one value or one per axis (negative: a delay; the
+    paper's method is ``targets="causal", lead="fixed", lead_ms=0``).  Measured
+    (``benchmarks/bench_lag.py``, README "Lag"): the paper's targets decode 60-100 ms late against
+    the raw tracker; the zero-phase ones unled within 30 ms on Experiment I but 37 ms on
+    pick-and-place's depth, which the automatic lead brings to 15 ms, at the same CC.
     """
 
     inputs: str = "eeg"
