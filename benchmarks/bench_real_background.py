@@ -9,7 +9,8 @@ so that every method sees the same arrays.
 
 Methods, each fitted on the two calibrations and decoding the test:
 
-* ``ours``: :func:`shared.pipeline.fit_model` (defaults) and :class:`shared.pipeline.PositionDecoder`;
+* ``ours``: :func:`shared.pipeline.fit_model` (defaults but the lead: ``--lead-ms 0``, since the stages
+  below have none) and :class:`shared.pipeline.PositionDecoder`;
 * ``plain``: the paper's method written here with scipy, stage by stage (:class:`Stages`, every field
   at its plain value): Butterworth ``lfilter`` order 2 at 2 Hz on the EEG (started in steady state on the
   first sample, as ours, so that the electrodes' tens of millivolts of offset do not ring), cumulative
@@ -193,7 +194,10 @@ def run(trials: int, experiments: list[str], backgrounds: list[str], subject: st
                              for k in (1, 2, 3)]
                     (X1, Z1, labels), (X2, Z2, _), (Xt, Zt, _) = (load(f) for f in files)
                     train = [(X1, Z1), (X2, Z2)]
-                    model = fit_model(train, labels, PipelineConfig(), acceptance=None)
+                    # Unled: the stages compared here have no lead (the automatic lead, the default since
+                    # stop 20, moves the output's timing after every stage below), and 'ours, re-built'
+                    # must equal this model.
+                    model = fit_model(train, labels, PipelineConfig(lead="fixed", lead_ms=0.0), acceptance=None)
                     r = scores(Zt, PositionDecoder(model).process(Xt))
                     r.update(order=model.system.order, channels=model.selected_channels, pcs=model.pca.n_components)
                     rows.setdefault("ours", []).append(r)
