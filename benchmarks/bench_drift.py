@@ -1,6 +1,6 @@
 """Decoding over a whole session with electrode drift (issue 15): mean removal, drift checks, short calibrations.
 
-Run: ``.venv/bin/python benchmarks/bench_drift.py [--minutes 10] [--long] [--walk 25]``.
+Run: ``.venv/bin/python benchmarks/bench_drift.py [--minutes 10] [--long] [--walk 25] [--calibration-seconds 240]``.
 
 The synthetic subject with random-walk electrode drift (``--walk`` uV/sqrt(s) per electrode), two
 60 s calibration recordings of Experiment I, then one long test recording; everything is scored
@@ -109,6 +109,9 @@ def main() -> int:
                          "issue 15 used 25)")
     ap.add_argument("--taus", default="5,15,30,60", help="time constants of the exponential mean to compare")
     ap.add_argument("--check-every", type=float, default=30.0, help="drift check period, seconds (default 30)")
+    ap.add_argument("--calibration-seconds", type=float, default=60.0,
+                    help="length of each of the two calibration recordings (default 60, the paper's); with "
+                         "--walk 25 the acceptance rule wants 240")
     ap.add_argument("--quick", action="store_true", help="skip parts 3 and 4")
     ap.add_argument("--test-seeds", default="13",
                     help="seeds of the long tests with drift checks (default 13); with several, a table per seed "
@@ -118,7 +121,7 @@ def main() -> int:
     args = ap.parse_args()
     t_start = time.perf_counter()
     walk = args.walk
-    cal = [record_500hz(_subject(s, "I", walk), 60.0) for s in (11, 12)]
+    cal = [record_500hz(_subject(s, "I", walk), args.calibration_seconds) for s in (11, 12)]
     labels = cal[0].eeg_labels
     train = [(r.eeg, r.positions) for r in cal]
     configs = {"cumulative": PipelineConfig(mean_removal="cumulative")}
@@ -135,7 +138,8 @@ def main() -> int:
     if default_name not in models:
         default_name += " (forced)"
     default_cfg = PipelineConfig(mean_time_constant_s=args.default_tau)
-    print(f"walk {walk:g} uV/sqrt(s); calibration: two 60 s recordings of Experiment I; scored against the raw tracker")
+    print(f"walk {walk:g} uV/sqrt(s); calibration: two {args.calibration_seconds:g} s recordings of Experiment I; "
+          "scored against the raw tracker")
 
     lengths = [args.minutes] + ([60.0] if args.long else [])
     for minutes in lengths:
