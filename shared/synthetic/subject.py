@@ -146,8 +146,9 @@ COMMON_DRIFT_SD_UV = 500.0
 #: (assumed: s.d. 5 uV x 60 = 300 uV of wander after an hour, the wander the Ornstein-Uhlenbeck drift
 #: above never reaches).  Issue 15 measured with 25 uV/sqrt(s) (1.5 mV an hour, a pessimistic
 #: figure for DC-coupled gel electrodes); on this subject, whose referenced EEG has an s.d. of 20-50 uV
-#: on the channels the decoder selects, that buries the eye signals within a minute, so even two 60 s
-#: calibrations are refused (README, "Decoding over a whole session").  ``--electrode-walk 25`` has it.
+#: on the channels the decoder selects, that is as large as the eye signals, so two 60 s calibrations
+#: are refused and two of 240 s pass (README, "Decoding over a whole session").  ``--electrode-walk 25``
+#: has it.
 ELECTRODE_WALK_UV_PER_SQRT_S = 5.0
 #: Electrode gain mismatch, s.d. 1.5 % (assumed: contact impedance against the active electrode's
 #: input impedance, and cable/ADC tolerances), redrawn every session.
