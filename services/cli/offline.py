@@ -48,7 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "about 106 ms late) or forward and backward (zero-phase; the decoder stays causal)")
     p.add_argument("--lead-ms", default=None, metavar="MS|auto",
                    help="fit the output to targets led by MS milliseconds (-1000..1000; negative: delayed), or "
-                        "'auto': per axis, by the lag the model shows on the held-out calibration recording")
+                        "'auto' (the default): per axis, by the lag the model shows on the held-out calibration recording; "
+                        "0 with --targets causal is the paper's method")
     p.add_argument("--force", action="store_true",
                    help="write the model even if it fails the acceptance rule (held-out score, drift gain)")
     p.add_argument("--json", action="store_true", help="print a JSON summary of the fitted model")
