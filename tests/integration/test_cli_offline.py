@@ -188,9 +188,9 @@ def test_evaluate_scores_against_the_raw_tracker_by_default_and_reports_the_lag(
     # The filters' own delays, apart: eq. (1)'s 112.5 ms at DC; the zero-phase targets add none, and
     # the default lead (--lead-ms auto) puts them that much ahead of the hand.
     assert raw["filter_delay_ms"]["signals"] == pytest.approx(112.5, abs=0.1)
-    leads = json.loads(model.read_text())["config"]["lead_ms"]
-    assert json.loads(model.read_text())["config"]["lead"] == "auto" and len(leads) == 3
-    assert raw["filter_delay_ms"]["targets"] == [-v for v in leads]
+    fitted = json.loads(model.read_text())["config"]
+    assert fitted["lead"] == "auto" and len(fitted["lead_ms"]) == 3
+    assert raw["filter_delay_ms"]["targets"] == [-v for v in fitted["lead_ms"]]
     text = run("evaluate", "--model", model, "--eeg", c[0], "--positions", c[1]).stdout
     assert "lag (ms)" in text and "against the raw tracker" in text
 
@@ -226,10 +226,10 @@ def test_evaluate_and_decode_fuse_anchors_and_score_per_window(files, tmp_path):
     # ... while on y and z, where the anchors are the truth, the decoded path is closer to it over the
     # dwell (not necessarily at its end: the truth moves during these 2 s, and the model's own lag
     # error there is read in part as drift).
-    end = (fused.t >= 4.0) & (fused.t <= 6.0)
-    at = np.column_stack([np.interp(fused.t[end], truth.t, truth.xyz[:, i]) for i in range(3)])
+    dwell = (fused.t >= 4.0) & (fused.t <= 6.0)
+    at = np.column_stack([np.interp(fused.t[dwell], truth.t, truth.xyz[:, i]) for i in range(3)])
     for i in (1, 2):
-        assert np.abs(fused.xyz[end, i] - at[:, i]).mean() <= np.abs(unfused.xyz[end, i] - at[:, i]).mean() + 1e-4
+        assert np.abs(fused.xyz[dwell, i] - at[:, i]).mean() <= np.abs(unfused.xyz[dwell, i] - at[:, i]).mean() + 1e-4
     shift = fused.xyz - unfused.xyz
     assert np.all(shift[:2000] == 0) and shift[-1, 0] > 0.01  # nothing before the dwell; kept after it
     assert np.abs(np.diff(shift, axis=0)).max() <= 0.1 / 500 + 1e-12  # no jump: at most 10 cm/s
