@@ -188,10 +188,15 @@ class AnchorNoise:
         The drift state's random walk (metres per sqrt(second)): how fast the output bias that
         electrode drift causes may wander.
     correlation_s : float
-        How long the decoder's own error stays correlated; the samples of one such interval count as
-        one measurement.  1 s: on the synthetic subject the error's integral correlation time is
-        0.8-2.8 s per axis, so a drift check of 0.7 s of anchors is one measurement, not more (0.5 s,
-        the setting before, counted it as 1.4 and made the checks cost x 2-4 % of RMSE).
+        How long the decoder's own error stays correlated, as far as the drift state can tell it
+        from drift; the samples of one such interval count as one measurement.  8 s, chosen by
+        measurement (``benchmarks/bench_drift.py``, eight test recordings at each of two electrode
+        walks, 10 and 60 minutes): the error's integral correlation time is only 0.8-2.8 s per axis,
+        but what a check measures is mostly that error, not drift (the decoder falls short of a held
+        point and slides back while it is held), so a drift check of 0.7 s of anchors must count as
+        a fraction of a measurement and the drift be set by several checks.  1 s, the setting
+        before, counted each check as one and left x 2-3 % worse with the checks than without them;
+        8 s makes every axis's mean 0.97-1.00x.
     max_speed_m_s : float
         The fastest the correction may move the decoded path, metres per second per axis.
     gain_sd : float
@@ -201,7 +206,7 @@ class AnchorNoise:
 
     sd_m: float = 0.02
     walk_m_per_sqrt_s: float = 0.003
-    correlation_s: float = 1.0
+    correlation_s: float = 8.0
     max_speed_m_s: float = 0.1
     gain_sd: float = 0.5
 

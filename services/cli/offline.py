@@ -85,6 +85,9 @@ def _anchor_arguments(p: argparse.ArgumentParser) -> None:
                    help="default s.d. of an anchor, metres (default 0.02; a file's sd_m column overrides it per row)")
     p.add_argument("--anchor-walk", type=float, default=None, metavar="M_PER_SQRT_S",
                    help="random walk of the drift state, metres per sqrt(s) (default 0.003)")
+    p.add_argument("--anchor-correlation", type=float, default=None, metavar="S",
+                   help="how long the decoder's error stays correlated, seconds: the anchor samples of one such "
+                        "interval count as one measurement (default 8; smaller trusts each drift check more)")
     p.add_argument("--anchor-gain-sd", type=float, default=None, metavar="FRACTION",
                    help="prior s.d. of the hold gain, the share of a held point's distance from the workspace centre "
                         "the decoder falls short of (default 0.5; 0: no hold gain, a bias state only)")
@@ -98,13 +101,16 @@ def _anchor_noise(args: argparse.Namespace):
         kw["sd_m"] = args.anchor_sd
     if args.anchor_walk is not None:
         kw["walk_m_per_sqrt_s"] = args.anchor_walk
+    if args.anchor_correlation is not None:
+        kw["correlation_s"] = args.anchor_correlation
     if args.anchor_gain_sd is not None:
         kw["gain_sd"] = args.anchor_gain_sd
     try:
         return AnchorNoise(**kw)
     except ValueError as exc:
         raise UserError(str(exc).replace("anchor noise sd_m", "--anchor-sd").replace("anchor noise walk_m_per_sqrt_s", "--anchor-walk")
-                        .replace("anchor noise gain_sd", "--anchor-gain-sd")) from None
+                        .replace("anchor noise gain_sd", "--anchor-gain-sd")
+                        .replace("anchor noise correlation_s", "--anchor-correlation")) from None
 
 
 def _load_anchors(path: str | None):

@@ -240,6 +240,14 @@ def test_evaluate_and_decode_fuse_anchors_and_score_per_window(files, tmp_path):
     assert r.returncode == 0, r.stderr
     bias_only = read_positions(bias_csv).xyz - unfused.xyz
     assert bias_only[-1, 0] > 0.05 and bias_only[-1, 0] > shift[-1, 0] + 0.01
+    # A shorter error correlation time counts the dwell as more measurements: the bias state moves further.
+    quick_csv = tmp_path / "quick.csv"
+    r = run("decode", "--model", model, "--eeg", c[0], "--out", quick_csv, "--anchors", path, "--anchor-gain-sd", "0",
+            "--anchor-correlation", "1")
+    assert r.returncode == 0, r.stderr
+    assert read_positions(quick_csv).xyz[-1, 0] - unfused.xyz[-1, 0] > bias_only[-1, 0] + 0.005
+    _assert_one_line_error(run("decode", "--model", model, "--eeg", c[0], "--out", fused_csv, "--anchors", path,
+                               "--anchor-correlation", "0"), "--anchor-correlation", "positive")
     bad = tmp_path / "bad.csv"
     bad.write_text("t,x,y,z\n1,0,0\n")
     _assert_one_line_error(run("decode", "--model", model, "--eeg", c[0], "--out", fused_csv, "--anchors", bad),

@@ -129,7 +129,13 @@ def test_a_10_cm_drift_is_corrected_toward_the_point_without_a_jump(model):
     assert np.all(b[:1000] == 0)
     step = np.abs(np.diff(b, axis=0)).max()
     assert 0 < step < 1e-3, step  # under 1 mm per sample
-    assert 0.03 < b[1499, 0] < 0.10
+    # One 1 s check counts as an eighth of a measurement by default (AnchorNoise.correlation_s 8 s):
+    # a part of the 10 cm, toward the point; with 1 s, the setting before, a third or more.
+    assert 0.01 < b[1499, 0] < 0.10
+    again = AnchorWindows()
+    again.add(1000, 1500, point, None)
+    quick = _decode(_Decoder(model, False, AnchorNoise(correlation_s=1.0)), again, first, U) - plain
+    assert 0.03 < quick[1499, 0] < 0.10
     np.testing.assert_allclose(b[1500:], np.broadcast_to(b[1499], (1500, 3)), rtol=0, atol=1e-12)  # held after
     assert np.abs(b[1499, 1:]).max() < 0.02
 

@@ -82,7 +82,9 @@ def test_drift_state_learns_the_bias_from_dwells_keeps_it_and_never_jumps():
     anchors = drift_check_anchors(checks)
     A, SD = anchor_samples(anchors, truth.shape[0])
     A[np.isfinite(A[:, 0])] = truth[np.isfinite(A[:, 0])]  # the person looks exactly at the truth
-    state = DriftState(AnchorNoise(), output_sd_m=0.03)
+    # This decoder's error is white noise, not the correlated error of a real decoder that the
+    # default correlation time (8 s) allows for: each check counts as one measurement here.
+    state = DriftState(AnchorNoise(correlation_s=1.0), output_sd_m=0.03)
     out = state.process(decoded, A, SD)
     correction = out - decoded
     assert state.anchors_fused == int(np.isfinite(A[:, 0]).sum())
@@ -113,8 +115,9 @@ def test_the_hold_gain_tells_a_decoder_that_falls_short_of_held_points_from_drif
     rng = np.random.default_rng(5)
     decoded = centre + 0.6 * (truth - centre) + drift + rng.standard_normal((n, 3)) * 0.01
     A, SD = anchor_samples(drift_check_anchors(checks), n)
-    one = DriftState(output_sd_m=0.03)
-    two = DriftState(output_sd_m=0.03, centre=centre)
+    white = AnchorNoise(correlation_s=1.0)  # the decoder's error is white here (see the test above)
+    one = DriftState(white, output_sd_m=0.03)
+    two = DriftState(white, output_sd_m=0.03, centre=centre)
     assert not one.has_gain and two.has_gain
     assert not DriftState(AnchorNoise(gain_sd=0.0), centre=centre).has_gain
     out_one, out_two = one.process(decoded, A, SD), two.process(decoded, A, SD)
