@@ -43,7 +43,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +51,7 @@ import numpy as np
 
 __all__ = [
     "ANCHOR_CAPACITY",
+    "CORRELATION_S",
     "MAX_ANCHOR_ABS_M",
     "MAX_ANCHOR_SAMPLES",
     "AnchorWindows",
@@ -187,16 +188,20 @@ class AnchorNoise:
     walk_m_per_sqrt_s : float
         The drift state's random walk (metres per sqrt(second)): how fast the output bias that
         electrode drift causes may wander.
-    correlation_s : float
+    correlation_s : float or None
         How long the decoder's own error stays correlated, as far as the drift state can tell it
-        from drift; the samples of one such interval count as one measurement.  8 s, chosen by
+        from drift; the samples of one such interval count as one measurement.  None (the default):
+        by the mean removal of the model it corrects (:meth:`for_mean_removal`,
+        :data:`CORRELATION_S`): 8 s under the forgetting mean, 1 s under eq. (2).  Chosen by
         measurement (``benchmarks/bench_drift.py``, eight test recordings at each of two electrode
-        walks, 10 and 60 minutes): the error's integral correlation time is only 0.8-2.8 s per axis,
-        but what a check measures is mostly that error, not drift (the decoder falls short of a held
-        point and slides back while it is held), so a drift check of 0.7 s of anchors must count as
-        a fraction of a measurement and the drift be set by several checks.  1 s, the setting
-        before, counted each check as one and left x 2-3 % worse with the checks than without them;
-        8 s makes every axis's mean 0.97-1.00x.
+        walks, 10 and 60 minutes).  Under the forgetting mean the error's integral correlation time
+        is only 0.8-2.8 s per axis, but what a check measures is mostly that error, not drift (the
+        decoder falls short of a held point and slides back while it is held), so a drift check of
+        0.7 s of anchors must count as a fraction of a measurement and the drift be set by several
+        checks: 1 s counted each check as one and left x 2-3 % worse with the checks than without
+        them, 8 s makes every axis's mean 0.97-1.00x.  Under eq. (2) the drift dominates what a
+        check sees, and 1 s lets the checks cut the error by a quarter to a half where 8 s cuts a
+        tenth to a third.
     max_speed_m_s : float
         The fastest the correction may move the decoded path, metres per second per axis.
     gain_sd : float
@@ -206,18 +211,32 @@ class AnchorNoise:
 
     sd_m: float = 0.02
     walk_m_per_sqrt_s: float = 0.003
-    correlation_s: float = 8.0
+    correlation_s: float | None = None
     max_speed_m_s: float = 0.1
     gain_sd: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("sd_m", "walk_m_per_sqrt_s", "correlation_s", "max_speed_m_s"):
             v = getattr(self, name)
+            if name == "correlation_s" and v is None:
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"anchor noise {name} must be a positive number; got {v!r}")
         v = self.gain_sd
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ValueError(f"anchor noise gain_sd must be a non-negative number; got {v!r}")
+
+
+    def for_mean_removal(self, mean_removal: str) -> "AnchorNoise":
+        """This noise model with its correlation time set, if it is None, for a model whose inputs
+        pass ``mean_removal`` (a :class:`shared.pipeline.PipelineConfig` setting)."""
+        if self.correlation_s is not None:
+            return self
+        return replace(self, correlation_s=CORRELATION_S.get(mean_removal, CORRELATION_S["exponential"]))
+
+
+#: ``AnchorNoise.correlation_s`` by the model's mean removal, when it is not given (see there).
+CORRELATION_S = {"exponential": 8.0, "cumulative": 1.0}
 
 
 class DriftState:
@@ -233,6 +252,7 @@ class DriftState:
 
     def __init__(self, noise: AnchorNoise = AnchorNoise(), *, output_sd_m: np.ndarray | float | None = None,
                  rate_hz: float = 500.0, initial_sd_m: float = 0.05, centre: np.ndarray | None = None) -> None:
+        noise = noise.for_mean_removal("exponential")  # no model given: the default mean removal's
         self.noise = noise
         self.rate_hz = float(rate_hz)
         sd_y = np.full(3, DEFAULT_OUTPUT_SD_M) if output_sd_m is None else np.broadcast_to(

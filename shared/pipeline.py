@@ -300,9 +300,11 @@ def held_out_rmse_m(model: DecoderModel) -> np.ndarray | None:
 
 def drift_state_for(model: DecoderModel, noise: AnchorNoise | None = None) -> DriftState:
     """The drift state of :mod:`shared.anchors` for ``model``: its decoder error is the held-out RMSE,
-    the centre of its hold gain the midpoint of eq. (8)'s training range."""
+    the centre of its hold gain the midpoint of eq. (8)'s training range, the correlation time of its
+    error (when ``noise`` leaves it None) the one for its mean removal (:meth:`AnchorNoise.for_mean_removal`)."""
     centre = (model.scaler.minimum + model.scaler.maximum) / 2.0 if model.scaler.minimum.shape == (3,) else None
-    return DriftState(noise or AnchorNoise(), output_sd_m=held_out_rmse_m(model), centre=centre)
+    noise = (noise or AnchorNoise()).for_mean_removal(model.config.mean_removal)
+    return DriftState(noise, output_sd_m=held_out_rmse_m(model), centre=centre)
 
 
 class OutputDecoder:

@@ -87,7 +87,8 @@ def _anchor_arguments(p: argparse.ArgumentParser) -> None:
                    help="random walk of the drift state, metres per sqrt(s) (default 0.003)")
     p.add_argument("--anchor-correlation", type=float, default=None, metavar="S",
                    help="how long the decoder's error stays correlated, seconds: the anchor samples of one such "
-                        "interval count as one measurement (default 8; smaller trusts each drift check more)")
+                        "interval count as one measurement (default: by the model's mean removal, 8 under the forgetting "
+                        "mean, 1 under eq. 2's; smaller trusts each drift check more)")
     p.add_argument("--anchor-gain-sd", type=float, default=None, metavar="FRACTION",
                    help="prior s.d. of the hold gain, the share of a held point's distance from the workspace centre "
                         "the decoder falls short of (default 0.5; 0: no hold gain, a bias state only)")

@@ -45,7 +45,8 @@ def run(svc: Service, _args: Any) -> int:
     capacity = int(float(cfg["pending_capacity"]))
     try:
         noise = AnchorNoise(sd_m=float(cfg["anchor_sd_m"]), walk_m_per_sqrt_s=float(cfg["anchor_walk_m_per_sqrt_s"]),
-                            correlation_s=float(cfg["anchor_correlation_s"]), gain_sd=float(cfg["anchor_gain_sd"]))
+                            correlation_s=float(cfg["anchor_correlation_s"]) or None,  # 0: by the model's mean removal
+                            gain_sd=float(cfg["anchor_gain_sd"]))
     except (TypeError, ValueError) as exc:
         print(f"decoder: error: [decoder] anchor settings: {exc}", file=sys.stderr)
         return 2

@@ -171,7 +171,7 @@ def test_anchors_are_fused_as_the_batch_decoder_fuses_them(fitted):
     anchors = np.full((n, 3), np.nan)
     anchors[lo:hi] = point
     # The decoder's [decoder] anchor_* defaults.
-    noise = AnchorNoise(sd_m=0.02, walk_m_per_sqrt_s=0.003, correlation_s=8.0, gain_sd=0.5)
+    noise = AnchorNoise(sd_m=0.02, walk_m_per_sqrt_s=0.003, correlation_s=None, gain_sd=0.5)
     want = PositionDecoder(model, anchor_noise=noise).process(X[:n], anchors=anchors)
     msg, version = announcement(model, subject="B", session_id=SESSION)
     anchor = messages.Anchor(x_m=float(point[0]), y_m=float(point[1]), z_m=float(point[2]),

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from shared.anchors import (
+    CORRELATION_S,
     DWELL_GAP_S,
     AnchorFileError,
     AnchorNoise,
@@ -178,3 +179,25 @@ def test_drift_check_plan_is_deterministic_and_inside_the_workspace():
     assert len(rows) == len(a) * 350  # 0.7 s of settled dwell at 500 Hz each
     with pytest.raises(ValueError, match="no time between"):
         plan_drift_checks(60.0, 1.0)
+
+
+def test_the_error_correlation_time_follows_the_models_mean_removal():
+    # Under eq. (2) the drift dominates what a check sees (1 s: each check counts as a measurement);
+    # under the forgetting mean it is mostly the decoder's own error (8 s: a check is an eighth).
+    assert AnchorNoise().correlation_s is None
+    assert AnchorNoise().for_mean_removal("cumulative").correlation_s == CORRELATION_S["cumulative"] == 1.0
+    assert AnchorNoise().for_mean_removal("exponential").correlation_s == CORRELATION_S["exponential"] == 8.0
+    assert AnchorNoise(correlation_s=3.0).for_mean_removal("cumulative").correlation_s == 3.0  # given: kept
+    assert DriftState().noise.correlation_s == 8.0  # no model: the default mean removal's
+    from shared.dsp import MinMaxScaler
+    from shared.features import PCA
+    from shared.pipeline import DecoderModel, PipelineConfig, StateSpaceMatrices, drift_state_for
+
+    for mean_removal, seconds in (("cumulative", 1.0), ("exponential", 8.0)):
+        model = DecoderModel(
+            config=PipelineConfig(mean_removal=mean_removal), channels=["Fp1"], selected=(0,),
+            pca=PCA(np.eye(1), np.ones(1), 1.0), scaler=MinMaxScaler.fit(np.array([[0.2, -0.1, -0.3], [0.5, 0.2, 0.1]])),
+            system=StateSpaceMatrices(*(np.zeros((1, 1)),) * 7, singular_values=np.zeros(1), block_rows=20))
+        state = drift_state_for(model)
+        assert state.noise.correlation_s == seconds and state._inflate == 500.0 * seconds
+        assert drift_state_for(model, AnchorNoise(correlation_s=2.0)).noise.correlation_s == 2.0
