@@ -226,7 +226,6 @@ class AnchorNoise:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ValueError(f"anchor noise gain_sd must be a non-negative number; got {v!r}")
 
-
     def for_mean_removal(self, mean_removal: str) -> "AnchorNoise":
         """This noise model with its correlation time set, if it is None, for a model whose inputs
         pass ``mean_removal`` (a :class:`shared.pipeline.PipelineConfig` setting)."""
