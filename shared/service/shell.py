@@ -224,7 +224,11 @@ class Service:
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         if not self.stopping.is_set():
             self.log.info("signal", extra={"signal": signal.Signals(signum).name})
-        self.stopping.set()
+        # Not stopping.set() here: Python runs this handler in the main thread between two bytecodes,
+        # possibly inside stopping.wait(), while that thread holds the event's (non-reentrant) lock,
+        # and set() would wait for that lock forever.  Seen once in the fault lab: a witness waiting
+        # in 50 ms slices logged "signal" and then did nothing until it was killed 20 s later.
+        threading.Thread(target=self.stopping.set, name="stop on signal", daemon=True).start()
 
     def stop(self) -> None:
         """Ask the service to stop (what SIGINT/SIGTERM do)."""

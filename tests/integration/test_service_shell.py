@@ -298,3 +298,28 @@ def test_inline_handlers_keep_their_thread_state_between_messages():
         first_on_thread.setdefault(tid, i)
     later = [mark for i, (tid, mark) in enumerate(seen) if i != first_on_thread[tid]]
     assert later and all(mark is not None for mark in later), seen
+
+
+def test_a_signal_that_lands_inside_stopping_wait_still_stops_the_service():
+    """Python runs a signal handler in the main thread between two bytecodes, possibly while that
+    thread holds the lock of the ``stopping`` event inside ``stopping.wait()``.  The handler must
+    not wait for that lock (an ``Event.set()`` there never returned, seen in the fault lab).  Here
+    a thread holds the event's lock the way ``wait()`` does and runs the handler meanwhile: the
+    handler returns, and the service stops once the lock is released."""
+    from shared.service import Service, load_config
+
+    config = load_config(overrides={"zenoh.listen": [f"tcp/127.0.0.1:{free_port()}"], "site": "sigtest"}, environ={})
+    svc = Service("sig-test", config, handle_signals=False)
+    returned = threading.Event()
+
+    def holder() -> None:
+        with svc.stopping._cond:  # CPython's Event: Condition(Lock()), held during wait()'s bookkeeping
+            svc._on_signal(signal.SIGTERM, None)
+            returned.set()
+
+    threading.Thread(target=holder, daemon=True).start()
+    ok = returned.wait(10)
+    if ok:  # (a handler stuck on the lock would make close(), which sets the event too, wait forever)
+        svc.close()
+    assert ok, "the signal handler waited for the lock its own thread holds"
+    assert svc.stopping.wait(10), "the service did not stop after the signal"
